@@ -1,0 +1,34 @@
+"""`alpha-n bench TARGET`: the project's benchmarks (figures are ratios to a baseline)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+from alpha_n_daemon.commands import CommandError
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    parser = sub.add_parser("bench", help="run a benchmark")
+    targets = parser.add_subparsers(dest="target", required=True, metavar="TARGET")
+    planner = targets.add_parser("planner", help="Dijkstra vs scipy on a building-sized map")
+    planner.add_argument("--nodes", type=int, default=100_000)
+    planner.add_argument("--missing", type=float, default=0.1, help="fraction of corridors removed")
+    planner.add_argument("--sources", type=int, default=7)
+    planner.add_argument("--seed", type=int, default=1)
+    planner.add_argument("--json", action="store_true")
+    planner.set_defaults(handler=_planner)
+
+
+def _planner(args: argparse.Namespace) -> int:
+    try:
+        from alpha_n_daemon.bench.planner_bench import format_result, run_planner_bench
+        import scipy  # noqa: F401
+    except ImportError:
+        raise CommandError("the planner benchmark needs scipy: pip install -e '.[dev]'") from None
+    result = run_planner_bench(args.nodes, args.missing, args.sources, args.seed)
+    if args.json:
+        print(json.dumps({**result.__dict__, "ratio": result.ratio}))
+    else:
+        print(format_result(result))
+    return 0 if result.costs_agree else 1

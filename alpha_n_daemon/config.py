@@ -1,0 +1,205 @@
+"""Loading and validating the daemon's TOML config.
+
+One file describes the robot: the floor map, the missions, the robot's geometry, the drivers
+and the simulated world. It is validated once, completely, before anything moves: every
+problem is reported as `section.key: what is wrong` (all of them, not just the first), and a
+TOML syntax error names its line.
+
+Each section's model lives beside the code that uses it (map_config.py, rfid/config.py, ...);
+this module assembles them and checks what spans sections (a mission's nodes exist in the map).
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal
+
+from pydantic import Field, ValidationError, field_validator, model_validator
+
+from alpha_n_daemon.config_base import StrictModel
+from alpha_n_daemon.map_config import MapConfig, check_map
+
+Heading = Literal["N", "E", "S", "W"]
+
+
+class RuntimeConfig(StrictModel):
+    backend: Literal["sim", "robot"] = "sim"
+    #: leave the daemon up after its missions? default: exit in simulation, stay on the robot
+    exit_when_done: bool | None = None
+    #: log when the speed loop's period overruns by more than this
+    loop_lag_warn_ms: float = Field(default=20.0, gt=0)
+    #: each shutdown stage gets this long before the stragglers are named and cancelled
+    shutdown_stage_timeout_s: float = Field(default=3.0, gt=0)
+    #: the executor's control period while driving
+    control_period_s: float = Field(default=0.05, gt=0, le=0.5)
+
+    @property
+    def exits_when_done(self) -> bool:
+        return self.backend == "sim" if self.exit_when_done is None else self.exit_when_done
+
+
+class RobotConfig(StrictModel):
+    """Geometry and motion limits of the robot body."""
+
+    wheel_diameter_m: float = Field(default=0.065, gt=0, le=1)
+    track_width_m: float = Field(default=0.15, gt=0, le=2)
+    radius_m: float = Field(default=0.15, gt=0, le=2)  # footprint, for collisions
+    cruise_speed_mps: float = Field(default=0.3, gt=0)
+    max_accel_mps2: float = Field(default=0.5, gt=0)
+    turn_rate_rps: float = Field(default=1.5, gt=0)  # yaw rate of an in-place turn
+    #: stop when an obstacle is reported closer than this ahead (front of robot to obstacle)
+    stop_distance_m: float = Field(default=0.45, gt=0)
+    #: camera-to-obstacle distance below which a report slows the robot
+    slow_distance_m: float = Field(default=1.2, gt=0)
+
+    @model_validator(mode="after")
+    def _slow_before_stop(self) -> "RobotConfig":
+        if self.slow_distance_m < self.stop_distance_m:
+            raise ValueError("slow_distance_m must be at least stop_distance_m")
+        return self
+
+    def wheel_rpm_for_speed(self, speed_mps: float) -> float:
+        return speed_mps / (math.pi * self.wheel_diameter_m) * 60.0
+
+
+class SimObstacle(StrictModel):
+    """An obstacle in the simulated world, placed in grid coordinates (fractions allowed)."""
+
+    row: float
+    col: float
+    radius_m: float = Field(default=0.2, gt=0)
+    cls: str = "box"
+    appear_at_s: float = Field(default=0.0, ge=0)  # sim time it appears
+    remove_at_s: float | None = None  # sim time it goes away (None: stays)
+
+
+class SimulationConfig(StrictModel):
+    seed: int = 1
+    #: "virtual": the clock jumps ahead while every task waits; "real": wall-clock time
+    time: Literal["virtual", "real"] = "virtual"
+    #: relative std-dev of each wheel's ground speed vs its encoder (wheel slip)
+    wheel_slip: float = Field(default=0.02, ge=0, le=0.5)
+    #: std-dev of encoder count noise per control period, in counts
+    encoder_noise_counts: float = Field(default=0.3, ge=0)
+    #: probability that the reader reads a tag when it passes over it
+    tag_read_probability: float = Field(default=0.95, ge=0, le=1)
+    #: the reader reads a tag within this distance of it
+    tag_read_radius_m: float = Field(default=0.06, gt=0)
+    #: nodes whose tag is missing from the simulated floor (every other node has one)
+    untagged_nodes: list[str] = Field(default_factory=list)
+    obstacles: list[SimObstacle] = Field(default_factory=list)
+    #: give up a simulated run after this much simulated time
+    max_sim_time_s: float = Field(default=3600.0, gt=0)
+    #: detector latency in simulation (virtual seconds)
+    detector_latency_s: float = Field(default=0.08, ge=0)
+    #: camera frame period in simulation
+    camera_period_s: float = Field(default=0.1, gt=0)
+
+
+class MissionConfig(StrictModel):
+    source: str
+    destination: str
+    wait_s: float = Field(default=120.0, ge=0)  # paper: waits 120 s at the destination
+    return_to_source: bool = True  # paper: then backtracks to the source
+    start_heading: Heading | None = None  # default: facing the first corridor
+
+
+class AlphaNConfig(StrictModel):
+    map: MapConfig
+    runtime: RuntimeConfig = RuntimeConfig()
+    robot: RobotConfig = RobotConfig()
+    simulation: SimulationConfig = SimulationConfig()
+    missions: list[MissionConfig] = Field(default_factory=list)
+
+    @field_validator("missions")
+    @classmethod
+    def _distinct_ends(cls, missions: list[MissionConfig]) -> list[MissionConfig]:
+        for mission in missions:
+            if mission.source == mission.destination:
+                raise ValueError(f"mission from {mission.source!r} to itself")
+        return missions
+
+
+# --------------------------------------------------------------------------- loading
+
+
+@dataclass(frozen=True)
+class ConfigProblem:
+    where: str  # e.g. "map.edges[2].to"
+    what: str
+
+    def __str__(self) -> str:
+        return f"{self.where}: {self.what}"
+
+
+class ConfigError(Exception):
+    """A config that cannot be used; `problems` lists everything that is wrong."""
+
+    def __init__(self, source: str, problems: list[ConfigProblem]):
+        self.source = source
+        self.problems = problems
+        super().__init__(f"{source}: " + "; ".join(str(p) for p in problems))
+
+
+def load_config(path: str | Path) -> AlphaNConfig:
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ConfigError(str(path), [ConfigProblem("file", exc.strerror or str(exc))]) from None
+    return parse_config(text, source=str(path))
+
+
+def parse_config(text: str, source: str = "<config>") -> AlphaNConfig:
+    try:
+        raw = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        # tomllib's message ends with "(at line L, column C)": that is the line to name.
+        raise ConfigError(source, [ConfigProblem("toml", f"syntax error: {exc}")]) from None
+    try:
+        cfg = AlphaNConfig.model_validate(raw)
+    except ValidationError as exc:
+        raise ConfigError(source, list(_problems_from_pydantic(exc))) from None
+    problems = [ConfigProblem(w, m) for w, m in _cross_checks(cfg)]
+    if problems:
+        raise ConfigError(source, problems)
+    return cfg
+
+
+def _problems_from_pydantic(exc: ValidationError) -> Iterator[ConfigProblem]:
+    for err in exc.errors(include_url=False):
+        where = ""
+        for part in err["loc"]:
+            if isinstance(part, int):
+                where += f"[{part}]"
+            else:
+                part = "from" if part == "from_" else part
+                where += f".{part}" if where else str(part)
+        message = err["msg"]
+        if err["type"] == "extra_forbidden":
+            message = "unknown key (typo?)"
+        elif err["type"] == "missing":
+            message = "required key is missing"
+        elif message.startswith("Value error, "):
+            message = message.removeprefix("Value error, ")
+        if "input" in err and err["type"] not in ("missing", "extra_forbidden"):
+            if not isinstance(err["input"], (dict, list)):
+                message += f" (got {err['input']!r})"
+        yield ConfigProblem(where or "config", message)
+
+
+def _cross_checks(cfg: AlphaNConfig) -> Iterator[tuple[str, str]]:
+    yield from check_map(cfg.map)
+    node_ids = {n.id for n in cfg.map.nodes}
+    for i, mission in enumerate(cfg.missions):
+        for key in ("source", "destination"):
+            node = getattr(mission, key)
+            if node not in node_ids:
+                yield f"missions[{i}].{key}", f"unknown node {node!r}"
+    for i, node in enumerate(cfg.simulation.untagged_nodes):
+        if node not in node_ids:
+            yield f"simulation.untagged_nodes[{i}]", f"unknown node {node!r}"

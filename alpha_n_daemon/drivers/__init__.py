@@ -1,0 +1,1 @@
+"""Hardware drivers behind small interfaces (see base.py); sim/ holds the simulated world."""

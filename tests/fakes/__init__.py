@@ -1,0 +1,1 @@
+"""Faithful fakes of the hardware, at the byte/pin level."""
