@@ -22,6 +22,8 @@ from pydantic import Field, ValidationError, field_validator, model_validator
 
 from alpha_n_daemon.config_base import StrictModel
 from alpha_n_daemon.map_config import MapConfig, check_map
+from alpha_n_daemon.motors.config import MotorsConfig
+from alpha_n_daemon.rfid.config import RfidConfig
 
 Heading = Literal["N", "E", "S", "W"]
 
@@ -36,6 +38,14 @@ class RuntimeConfig(StrictModel):
     shutdown_stage_timeout_s: float = Field(default=3.0, gt=0)
     #: the executor's control period while driving
     control_period_s: float = Field(default=0.05, gt=0, le=0.5)
+    #: an obstacle report older than this counts as "unknown" (treated as blocked)
+    obstacle_report_max_age_s: float = Field(default=0.6, gt=0)
+    #: a path that stays blocked this long fails the mission
+    blocked_timeout_s: float = Field(default=300.0, gt=0)
+    #: a mission (there and back, with its wait) that takes longer than this fails
+    mission_timeout_s: float = Field(default=3600.0, gt=0)
+    #: at the ends of a route, how long to wait for the node's tag before calling it missed
+    tag_grace_s: float = Field(default=1.0, ge=0)
 
     @property
     def exits_when_done(self) -> bool:
@@ -81,8 +91,10 @@ class SimulationConfig(StrictModel):
     seed: int = 1
     #: "virtual": the clock jumps ahead while every task waits; "real": wall-clock time
     time: Literal["virtual", "real"] = "virtual"
-    #: relative std-dev of each wheel's ground speed vs its encoder (wheel slip)
-    wheel_slip: float = Field(default=0.02, ge=0, le=0.5)
+    #: relative std-dev of each wheel's ground speed vs its encoder (wheel slip) ...
+    wheel_slip: float = Field(default=0.001, ge=0, le=0.5)
+    #: ... varying over this time scale (floor texture, bumps); longer means more drift
+    slip_correlation_s: float = Field(default=0.1, gt=0, le=60)
     #: std-dev of encoder count noise per control period, in counts
     encoder_noise_counts: float = Field(default=0.3, ge=0)
     #: probability that the reader reads a tag when it passes over it
@@ -92,8 +104,6 @@ class SimulationConfig(StrictModel):
     #: nodes whose tag is missing from the simulated floor (every other node has one)
     untagged_nodes: list[str] = Field(default_factory=list)
     obstacles: list[SimObstacle] = Field(default_factory=list)
-    #: give up a simulated run after this much simulated time
-    max_sim_time_s: float = Field(default=3600.0, gt=0)
     #: detector latency in simulation (virtual seconds)
     detector_latency_s: float = Field(default=0.08, ge=0)
     #: camera frame period in simulation
@@ -113,6 +123,8 @@ class AlphaNConfig(StrictModel):
     runtime: RuntimeConfig = RuntimeConfig()
     robot: RobotConfig = RobotConfig()
     simulation: SimulationConfig = SimulationConfig()
+    motors: MotorsConfig = MotorsConfig()
+    rfid: RfidConfig = RfidConfig()
     missions: list[MissionConfig] = Field(default_factory=list)
 
     @field_validator("missions")
@@ -186,6 +198,9 @@ def _problems_from_pydantic(exc: ValidationError) -> Iterator[ConfigProblem]:
             message = "required key is missing"
         elif message.startswith("Value error, "):
             message = message.removeprefix("Value error, ")
+            # section validators may name their section themselves: say it once
+            if where and message.startswith(f"{where}: "):
+                message = message.removeprefix(f"{where}: ")
         if "input" in err and err["type"] not in ("missing", "extra_forbidden"):
             if not isinstance(err["input"], (dict, list)):
                 message += f" (got {err['input']!r})"

@@ -1,0 +1,33 @@
+"""Object detection module (paper §5): Faster R-CNN with a VGG16 backbone, in PyTorch.
+
+Exports are resolved lazily (PEP 562) so that importing a torch-free submodule of this
+package, or just the config, does not pay for importing torch.
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
+from alpha_n_daemon.detection.config import DetectorConfig
+
+_LAZY = {
+    "FasterRCNN": "alpha_n_daemon.detection.model",
+    "Detections": "alpha_n_daemon.detection.model",
+    "preprocess": "alpha_n_daemon.detection.model",
+    "boxes_to_original": "alpha_n_daemon.detection.model",
+    "save_checkpoint": "alpha_n_daemon.detection.model",
+    "load_checkpoint": "alpha_n_daemon.detection.model",
+    "load_model": "alpha_n_daemon.detection.model",
+    "build_model": "alpha_n_daemon.detection.model",
+    "apply_torch_threads": "alpha_n_daemon.detection.model",
+}
+
+__all__ = ["DetectorConfig", *_LAZY]
+
+
+def __getattr__(name: str) -> Any:
+    module = _LAZY.get(name)
+    if module is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    return getattr(importlib.import_module(module), name)

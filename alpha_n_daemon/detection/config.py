@@ -1,0 +1,222 @@
+"""`[detector]` config section: the Faster R-CNN / VGG16 object detection module (paper §5).
+
+Defaults describe the Raspberry Pi model (narrow VGG16 at a 224 px shorter side); the
+paper's full-size network is `width_multiplier = 1.0`, `input_size = 600`, `fc_width = 4096`.
+Every size that the reference design states at its 600 px input (anchor scales, the RPN's
+minimum proposal size) is given at `anchor_reference_size` and scaled by
+`input_size / anchor_reference_size`, so a model trained at 224 px keeps the same anchors
+relative to the image.
+
+Labels: class `i` of `classes` (0-based) is label `i + 1`; label 0 is the implicit background.
+"""
+
+from __future__ import annotations
+
+import math
+
+from pydantic import Field, ValidationInfo, field_validator, model_validator
+
+from alpha_n_daemon.config_base import StrictModel
+
+DEFAULT_CLASSES: tuple[str, ...] = (
+    "box",
+    "chair",
+    "bin",
+    "person_legs",
+    "table",
+    "door",
+    "wall_corner",
+    "bag",
+)
+
+# Fields that define the network's shape: a checkpoint is only usable by a config that agrees
+# on all of them (see model.build_model).
+ARCHITECTURE_FIELDS: tuple[str, ...] = (
+    "classes",
+    "width_multiplier",
+    "anchor_scales",
+    "anchor_ratios",
+    "roi_output_size",
+    "fc_width",
+)
+
+
+class DetectorConfig(StrictModel):
+    """Configuration of the detector model, its training targets and its post-processing."""
+
+    # ------------------------------------------------------------------ what it detects
+    classes: tuple[str, ...] = Field(
+        default=DEFAULT_CLASSES,
+        description="object class names; background is implicit (label 0)",
+    )
+
+    # ------------------------------------------------------------------ input
+    input_size: int = Field(
+        default=224, ge=32, le=2000, description="shorter image side the network sees, px"
+    )
+    max_input_size: int | None = Field(
+        default=None,
+        description="cap on the longer side after resizing, px (reference design: 1000)",
+    )
+    pixel_mean_bgr: tuple[float, float, float] = (103.53, 116.28, 123.675)
+    pixel_std_bgr: tuple[float, float, float] = (57.375, 57.12, 58.395)
+
+    # ------------------------------------------------------------------ network
+    width_multiplier: float = Field(
+        default=0.25, gt=0.0, le=4.0, description="VGG16 channel widths x this (1.0 = paper)"
+    )
+    anchor_scales: tuple[float, ...] = (128.0, 256.0, 512.0)
+    anchor_ratios: tuple[float, ...] = (0.5, 1.0, 2.0)
+    anchor_reference_size: int = Field(default=600, ge=1)
+    roi_output_size: int = Field(default=7, ge=1, le=32)
+    fc_width: int = Field(default=512, ge=8, description="width of the two fc layers (paper 4096)")
+    dropout: float = Field(default=0.5, ge=0.0, lt=1.0)
+
+    # ------------------------------------------------------------------ proposals (RPN)
+    rpn_pre_nms_top_n_train: int = Field(default=12000, ge=1)
+    rpn_post_nms_top_n_train: int = Field(default=2000, ge=1)
+    rpn_pre_nms_top_n_test: int = Field(default=6000, ge=1)
+    rpn_post_nms_top_n_test: int = Field(default=300, ge=1)
+    rpn_nms_iou: float = Field(default=0.7, gt=0.0, le=1.0)
+    rpn_min_size: float = Field(
+        default=16.0, ge=0.0, description="min proposal side at anchor_reference_size, px"
+    )
+
+    # ------------------------------------------------------------------ detections
+    det_nms_iou: float = Field(default=0.3, gt=0.0, le=1.0)
+    score_threshold: float = Field(default=0.5, ge=0.0, le=1.0)
+    max_detections: int = Field(default=100, ge=1)
+
+    # ------------------------------------------------------------------ losses
+    rpn_sigma: float = Field(default=3.0, gt=0.0)
+    roi_sigma: float = Field(default=1.0, gt=0.0)
+    bbox_target_stds: tuple[float, float, float, float] = (0.1, 0.1, 0.2, 0.2)
+
+    # ------------------------------------------------------------------ RPN anchor sampling
+    rpn_batch_size: int = Field(default=256, ge=1)
+    rpn_fg_fraction: float = Field(default=0.5, gt=0.0, le=1.0)
+    rpn_positive_iou: float = Field(default=0.7, gt=0.0, le=1.0)
+    rpn_negative_iou: float = Field(default=0.3, ge=0.0, lt=1.0)
+    rpn_border_margin: float = Field(
+        default=0.0,
+        ge=0.0,
+        description="anchors crossing the image border by more than this (px) are ignored",
+    )
+
+    # ------------------------------------------------------------------ RoI sampling
+    roi_batch_size: int = Field(default=128, ge=1)
+    roi_fg_fraction: float = Field(default=0.25, gt=0.0, le=1.0)
+    roi_fg_iou: float = Field(default=0.5, gt=0.0, le=1.0)
+    # 0.0 (Detectron) rather than py-faster-rcnn's 0.1: RoIs touching no object stay
+    # eligible as background, so empty corridor frames still teach the head "nothing here".
+    roi_bg_iou_low: float = Field(default=0.0, ge=0.0, lt=1.0)
+    roi_bg_iou_high: float = Field(default=0.5, gt=0.0, le=1.0)
+
+    # ------------------------------------------------------------------ runtime
+    torch_threads: int = Field(default=2, ge=1, le=64)
+    weights: str | None = Field(default=None, description="checkpoint path (model.save_checkpoint)")
+
+    # ------------------------------------------------------------------ validators
+    @field_validator("classes")
+    @classmethod
+    def _check_classes(cls, v: tuple[str, ...]) -> tuple[str, ...]:
+        if not v:
+            raise ValueError("[detector] classes: need at least one class name")
+        for name in v:
+            if not name.strip():
+                raise ValueError("[detector] classes: class names must not be empty")
+            if name.strip().lower() in ("background", "__background__"):
+                raise ValueError(
+                    f"[detector] classes: {name!r} is implicit (label 0); do not list it"
+                )
+        dupes = sorted({n for n in v if v.count(n) > 1})
+        if dupes:
+            raise ValueError(f"[detector] classes: duplicate names {dupes}")
+        return v
+
+    @field_validator("anchor_scales", "anchor_ratios")
+    @classmethod
+    def _check_positive_list(cls, v: tuple[float, ...], info: ValidationInfo) -> tuple[float, ...]:
+        name = info.field_name
+        if not v:
+            raise ValueError(f"[detector] {name}: need at least one value")
+        bad = [x for x in v if not (math.isfinite(x) and x > 0)]
+        if bad:
+            raise ValueError(f"[detector] {name}: values must be finite and > 0, got {bad}")
+        return v
+
+    @field_validator("pixel_std_bgr", "bbox_target_stds")
+    @classmethod
+    def _check_stds(cls, v: tuple[float, ...], info: ValidationInfo) -> tuple[float, ...]:
+        name = info.field_name
+        if any(not (math.isfinite(x) and x > 0) for x in v):
+            raise ValueError(f"[detector] {name}: every std must be finite and > 0, got {v}")
+        return v
+
+    @model_validator(mode="after")
+    def _check_cross_fields(self) -> DetectorConfig:
+        if self.max_input_size is not None and self.max_input_size < self.input_size:
+            raise ValueError(
+                f"[detector] max_input_size ({self.max_input_size}) must be >= input_size "
+                f"({self.input_size})"
+            )
+        if self.rpn_post_nms_top_n_train > self.rpn_pre_nms_top_n_train:
+            raise ValueError(
+                "[detector] rpn_post_nms_top_n_train must be <= rpn_pre_nms_top_n_train "
+                f"({self.rpn_post_nms_top_n_train} > {self.rpn_pre_nms_top_n_train})"
+            )
+        if self.rpn_post_nms_top_n_test > self.rpn_pre_nms_top_n_test:
+            raise ValueError(
+                "[detector] rpn_post_nms_top_n_test must be <= rpn_pre_nms_top_n_test "
+                f"({self.rpn_post_nms_top_n_test} > {self.rpn_pre_nms_top_n_test})"
+            )
+        if self.rpn_negative_iou > self.rpn_positive_iou:
+            raise ValueError(
+                f"[detector] rpn_negative_iou ({self.rpn_negative_iou}) must be <= "
+                f"rpn_positive_iou ({self.rpn_positive_iou})"
+            )
+        if self.roi_bg_iou_low >= self.roi_bg_iou_high:
+            raise ValueError(
+                f"[detector] roi_bg_iou_low ({self.roi_bg_iou_low}) must be < "
+                f"roi_bg_iou_high ({self.roi_bg_iou_high})"
+            )
+        if self.roi_bg_iou_high > self.roi_fg_iou:
+            raise ValueError(
+                f"[detector] roi_bg_iou_high ({self.roi_bg_iou_high}) must be <= roi_fg_iou "
+                f"({self.roi_fg_iou}): a RoI cannot be both foreground and background"
+            )
+        return self
+
+    # ------------------------------------------------------------------ derived values
+    @property
+    def num_classes(self) -> int:
+        """Number of object classes, background not counted."""
+        return len(self.classes)
+
+    @property
+    def input_scale(self) -> float:
+        """Factor from the reference design's 600 px sizes to this model's input."""
+        return self.input_size / self.anchor_reference_size
+
+    @property
+    def scaled_anchor_scales(self) -> tuple[float, ...]:
+        """Anchor sides (sqrt of area) in network-input pixels."""
+        return tuple(s * self.input_scale for s in self.anchor_scales)
+
+    @property
+    def scaled_rpn_min_size(self) -> float:
+        """Smallest proposal side kept by the proposal layer, network-input pixels."""
+        return self.rpn_min_size * self.input_scale
+
+    @property
+    def num_anchors(self) -> int:
+        """Anchors per feature-map location (k, 9 in the paper)."""
+        return len(self.anchor_scales) * len(self.anchor_ratios)
+
+    def label_name(self, label: int) -> str:
+        """Name of a 1-based label (0 is 'background')."""
+        if label == 0:
+            return "background"
+        if not 1 <= label <= self.num_classes:
+            raise ValueError(f"label {label} outside 0..{self.num_classes}")
+        return self.classes[label - 1]

@@ -1,0 +1,413 @@
+"""Faster R-CNN with a VGG16 backbone (paper §5): the model, pre-processing, checkpoints.
+
+Training (batch of 1 is the reference design; N >= 1 works, losses are averaged over
+images): `model.train(); losses = model(images, targets)` gives the four losses
+(`rpn_objectness`, `rpn_box`, `roi_class`, `roi_box`); their sum is what SGD minimises.
+Inference: `model.eval(); dets = model(images)` gives one `Detections` per image in the
+pixels of the network input, or `model.detect(frame_bgr)` for one camera frame in its own
+pixels.
+
+Targets: `{"boxes": float [G, 4] (x1, y1, x2, y2) in network-input pixels, "labels": int64
+[G] in 1..num_classes}` (label i is `cfg.classes[i - 1]`; 0 is background). G may be 0.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import torch
+from torch import Tensor, nn
+
+from alpha_n_daemon.detection.anchors import AnchorGenerator
+from alpha_n_daemon.detection.boxes import (
+    batched_nms,
+    clip_boxes,
+    decode_boxes,
+    remove_small_boxes,
+)
+from alpha_n_daemon.detection.config import ARCHITECTURE_FIELDS, DetectorConfig
+from alpha_n_daemon.detection.head import RoIHead, sample_proposal_targets
+from alpha_n_daemon.detection.losses import (
+    box_regression_loss,
+    classification_loss,
+    objectness_loss,
+)
+from alpha_n_daemon.detection.roi_pool import roi_pool
+from alpha_n_daemon.detection.rpn import RPNHead, assign_anchor_targets, generate_proposals
+from alpha_n_daemon.detection.vgg import VGG16Backbone
+
+CHECKPOINT_FORMAT = "alpha-n/faster-rcnn-vgg16/1"
+
+Target = dict[str, Tensor]
+
+
+@dataclass(frozen=True, slots=True)
+class Detections:
+    """Detected objects of one image, best score first."""
+
+    boxes: Tensor  #: [D, 4] float (x1, y1, x2, y2), pixels
+    scores: Tensor  #: [D] float in [0, 1], softmax probability of the label
+    labels: Tensor  #: [D] int64 in 1..num_classes
+
+    def __len__(self) -> int:
+        return int(self.scores.shape[0])
+
+    def to_original(self, scale: float, original_size: tuple[int, int]) -> Detections:
+        """The same detections in the pixels of the image before `preprocess` resized it."""
+        boxes = boxes_to_original(self.boxes, scale, original_size)
+        return Detections(boxes, self.scores, self.labels)
+
+
+class FasterRCNN(nn.Module):
+    """VGG16 conv1_1..conv5_3 -> RPN -> RoI pooling -> fc head, as configured by `cfg`."""
+
+    def __init__(self, cfg: DetectorConfig):
+        super().__init__()
+        self.cfg = cfg
+        self.backbone = VGG16Backbone(cfg.width_multiplier)
+        channels = self.backbone.out_channels
+        self.anchor_generator = AnchorGenerator(
+            cfg.scaled_anchor_scales, cfg.anchor_ratios, self.backbone.stride
+        )
+        # The RPN's 3x3 conv keeps conv5_3's width (512 in the reference design).
+        self.rpn = RPNHead(channels, channels, self.anchor_generator.num_anchors)
+        self.roi_head = RoIHead(
+            channels, cfg.roi_output_size, cfg.fc_width, cfg.num_classes, cfg.dropout
+        )
+        self.register_buffer(
+            "bbox_stds", torch.tensor(cfg.bbox_target_stds, dtype=torch.float32), persistent=False
+        )
+
+    # ------------------------------------------------------------------ forward
+    def forward(
+        self,
+        images: Tensor,
+        targets: Sequence[Target] | None = None,
+        image_sizes: Sequence[tuple[int, int]] | None = None,
+    ) -> dict[str, Tensor] | list[Detections]:
+        """Losses (training mode, targets required) or detections (eval mode).
+
+        `image_sizes` gives each image's valid (height, width) when a batch is zero-padded
+        to a common size; by default every image fills the tensor.
+        """
+        if images.dim() != 4 or images.shape[1] != 3:
+            raise ValueError(f"FasterRCNN: images must be [N, 3, H, W], got {tuple(images.shape)}")
+        n, _, height, width = images.shape
+        sizes = list(image_sizes) if image_sizes is not None else [(height, width)] * n
+        if len(sizes) != n:
+            raise ValueError(f"FasterRCNN: {len(sizes)} image_sizes for {n} images")
+        if self.training:
+            if targets is None or len(targets) != n:
+                raise ValueError("FasterRCNN: training needs one target dict per image")
+            for i, t in enumerate(targets):
+                self._check_target(i, t)
+
+        features = self.backbone(images)
+        anchors = self.anchor_generator(features.shape[-2], features.shape[-1], features.device)
+        objectness, deltas = self.rpn(features)
+        if self.training:
+            assert targets is not None
+            return self._losses(features, anchors, objectness, deltas, targets, sizes)
+        return self._detect(features, anchors, objectness, deltas, sizes)
+
+    def _check_target(self, i: int, t: Target) -> None:
+        if "boxes" not in t or "labels" not in t:
+            raise ValueError(f"target {i}: needs 'boxes' and 'labels'")
+        boxes, labels = t["boxes"], t["labels"]
+        if boxes.dim() != 2 or boxes.shape[1] != 4 or labels.shape != (boxes.shape[0],):
+            raise ValueError(
+                f"target {i}: boxes must be [G, 4] and labels [G], got "
+                f"{tuple(boxes.shape)} and {tuple(labels.shape)}"
+            )
+        if labels.numel() and (int(labels.min()) < 1 or int(labels.max()) > self.cfg.num_classes):
+            raise ValueError(
+                f"target {i}: labels must be in 1..{self.cfg.num_classes} (0 is background), "
+                f"got {labels.tolist()}"
+            )
+        flipped = (boxes[:, 2] <= boxes[:, 0]) | (boxes[:, 3] <= boxes[:, 1])
+        if bool(flipped.any()):
+            raise ValueError(f"target {i}: every box needs x2 > x1 and y2 > y1")
+
+    # ------------------------------------------------------------------ training
+    def _losses(
+        self,
+        features: Tensor,
+        anchors: Tensor,
+        objectness: Tensor,
+        deltas: Tensor,
+        targets: Sequence[Target],
+        sizes: Sequence[tuple[int, int]],
+    ) -> dict[str, Tensor]:
+        cfg = self.cfg
+        n = features.shape[0]
+        rpn_cls = features.new_zeros(())
+        rpn_box = features.new_zeros(())
+        rois, roi_labels, roi_targets = [], [], []
+        for i in range(n):
+            gt_boxes = targets[i]["boxes"].to(features.device, torch.float32)
+            gt_labels = targets[i]["labels"].to(features.device, torch.long)
+            at = assign_anchor_targets(
+                anchors,
+                gt_boxes,
+                sizes[i],
+                positive_iou=cfg.rpn_positive_iou,
+                negative_iou=cfg.rpn_negative_iou,
+                batch_size=cfg.rpn_batch_size,
+                fg_fraction=cfg.rpn_fg_fraction,
+                border_margin=cfg.rpn_border_margin,
+            )
+            sampled = at.labels >= 0
+            positive = at.labels == 1
+            rpn_cls = rpn_cls + objectness_loss(objectness[i][sampled], at.labels[sampled])
+            rpn_box = rpn_box + box_regression_loss(
+                deltas[i][positive], at.box_targets[positive], cfg.rpn_sigma, sampled.sum()
+            )
+
+            proposals, _ = generate_proposals(
+                anchors,
+                objectness[i].detach(),
+                deltas[i].detach(),
+                sizes[i],
+                cfg.rpn_pre_nms_top_n_train,
+                cfg.rpn_post_nms_top_n_train,
+                cfg.rpn_nms_iou,
+                cfg.scaled_rpn_min_size,
+            )
+            pt = sample_proposal_targets(
+                proposals,
+                gt_boxes,
+                gt_labels,
+                batch_size=cfg.roi_batch_size,
+                fg_fraction=cfg.roi_fg_fraction,
+                fg_iou=cfg.roi_fg_iou,
+                bg_iou_low=cfg.roi_bg_iou_low,
+                bg_iou_high=cfg.roi_bg_iou_high,
+                target_stds=cfg.bbox_target_stds,
+            )
+            rois.append(_with_batch_index(pt.rois, i))
+            roi_labels.append(pt.labels)
+            roi_targets.append(pt.box_targets)
+
+        all_rois = torch.cat(rois)
+        labels = torch.cat(roi_labels)
+        box_targets = torch.cat(roi_targets)
+        pooled = roi_pool(features, all_rois, cfg.roi_output_size, 1.0 / self.backbone.stride)
+        class_logits, box_deltas = self.roi_head(pooled)
+        fg = torch.nonzero(labels > 0).flatten()
+        fg_deltas = box_deltas.view(-1, cfg.num_classes + 1, 4)[fg, labels[fg]]
+        return {
+            "rpn_objectness": rpn_cls / n,
+            "rpn_box": rpn_box / n,
+            "roi_class": classification_loss(class_logits, labels),
+            "roi_box": box_regression_loss(
+                fg_deltas, box_targets[fg], cfg.roi_sigma, labels.numel()
+            ),
+        }
+
+    # ------------------------------------------------------------------ inference
+    def _detect(
+        self,
+        features: Tensor,
+        anchors: Tensor,
+        objectness: Tensor,
+        deltas: Tensor,
+        sizes: Sequence[tuple[int, int]],
+    ) -> list[Detections]:
+        cfg = self.cfg
+        proposals = [
+            generate_proposals(
+                anchors,
+                objectness[i],
+                deltas[i],
+                sizes[i],
+                cfg.rpn_pre_nms_top_n_test,
+                cfg.rpn_post_nms_top_n_test,
+                cfg.rpn_nms_iou,
+                cfg.scaled_rpn_min_size,
+            )[0]
+            for i in range(features.shape[0])
+        ]
+        all_rois = torch.cat([_with_batch_index(p, i) for i, p in enumerate(proposals)])
+        pooled = roi_pool(features, all_rois, cfg.roi_output_size, 1.0 / self.backbone.stride)
+        class_logits, box_deltas = self.roi_head(pooled)
+        probs = torch.softmax(class_logits, dim=1)
+        stds = self.bbox_stds.repeat(cfg.num_classes + 1)
+        out: list[Detections] = []
+        start = 0
+        for i, props in enumerate(proposals):
+            stop = start + props.shape[0]
+            out.append(
+                self._postprocess(props, probs[start:stop], box_deltas[start:stop] * stds, sizes[i])
+            )
+            start = stop
+        return out
+
+    def _postprocess(
+        self, proposals: Tensor, probs: Tensor, deltas: Tensor, size: tuple[int, int]
+    ) -> Detections:
+        """Per-class boxes -> score threshold -> per-class NMS -> best max_detections."""
+        cfg = self.cfg
+        k = cfg.num_classes
+        boxes = clip_boxes(decode_boxes(proposals, deltas), size[0], size[1])
+        boxes = boxes.view(-1, k + 1, 4)[:, 1:].reshape(-1, 4)  # drop the background column
+        scores = probs[:, 1:].reshape(-1)
+        labels = torch.arange(1, k + 1, device=probs.device).repeat(proposals.shape[0])
+        keep = torch.nonzero(scores >= cfg.score_threshold).flatten()
+        boxes, scores, labels = boxes[keep], scores[keep], labels[keep]
+        keep = remove_small_boxes(boxes, 1e-2)
+        boxes, scores, labels = boxes[keep], scores[keep], labels[keep]
+        keep = batched_nms(boxes, scores, labels, cfg.det_nms_iou, cfg.max_detections)
+        return Detections(boxes[keep], scores[keep], labels[keep])
+
+    @torch.inference_mode()
+    def detect(self, image_bgr: np.ndarray) -> Detections:
+        """Detect objects in one BGR uint8 frame; boxes in that frame's pixels."""
+        if self.training:
+            raise RuntimeError("FasterRCNN.detect: call model.eval() first (dropout is on)")
+        cfg = self.cfg
+        tensor, scale = preprocess(
+            image_bgr, cfg.input_size, cfg.max_input_size, cfg.pixel_mean_bgr, cfg.pixel_std_bgr
+        )
+        device = next(self.parameters()).device
+        dets = self(tensor.to(device))
+        assert isinstance(dets, list)
+        return dets[0].to_original(scale, (image_bgr.shape[0], image_bgr.shape[1]))
+
+
+def _with_batch_index(boxes: Tensor, i: int) -> Tensor:
+    return torch.cat((boxes.new_full((boxes.shape[0], 1), float(i)), boxes), dim=1)
+
+
+# ---------------------------------------------------------------------- pre/post-processing
+def resize_scale(height: int, width: int, input_size: int, max_size: int | None = None) -> float:
+    """Scale that brings the shorter side to input_size, unless the longer then exceeds max_size."""
+    scale = input_size / min(height, width)
+    if max_size is not None and round(scale * max(height, width)) > max_size:
+        scale = max_size / max(height, width)
+    return scale
+
+
+def preprocess(
+    image_bgr_uint8: np.ndarray,
+    input_size: int,
+    max_size: int | None = None,
+    mean_bgr: Sequence[float] = DetectorConfig.model_fields["pixel_mean_bgr"].default,
+    std_bgr: Sequence[float] = DetectorConfig.model_fields["pixel_std_bgr"].default,
+) -> tuple[Tensor, float]:
+    """BGR uint8 [H, W, 3] -> (normalised float [1, 3, H', W'] tensor, scale = H' / H).
+
+    The shorter side becomes input_size (aspect kept); channels stay in BGR order, the order
+    the camera driver and the reference (Caffe) model use.
+    """
+    img = image_bgr_uint8
+    if img.dtype != np.uint8 or img.ndim != 3 or img.shape[2] != 3:
+        raise ValueError(
+            "preprocess: expected a BGR uint8 [H, W, 3] image, got "
+            f"{img.dtype} {img.shape}"
+        )
+    h, w = img.shape[:2]
+    scale = resize_scale(h, w, input_size, max_size)
+    new_w, new_h = max(1, round(w * scale)), max(1, round(h * scale))
+    resized = cv2.resize(img, (new_w, new_h), interpolation=cv2.INTER_LINEAR)
+    mean = np.asarray(mean_bgr, dtype=np.float32)
+    std = np.asarray(std_bgr, dtype=np.float32)
+    norm = (resized.astype(np.float32) - mean) / std
+    return torch.from_numpy(np.ascontiguousarray(norm.transpose(2, 0, 1)))[None], scale
+
+
+def boxes_to_original(boxes: Tensor, scale: float, original_size: tuple[int, int]) -> Tensor:
+    """Boxes in network-input pixels -> pixels of the original (height, width) image."""
+    return clip_boxes(boxes / scale, original_size[0], original_size[1])
+
+
+# ---------------------------------------------------------------------- checkpoints
+def save_checkpoint(
+    path: str | Path, model: FasterRCNN, cfg: DetectorConfig, extra: dict[str, Any] | None = None
+) -> None:
+    """Write state_dict + config (as plain JSON types) + `extra` (plain types only).
+
+    Everything is a tensor, str, number, list or dict, so `torch.load(weights_only=True)`
+    reads it back without unpickling code.
+    """
+    payload = {
+        "format": CHECKPOINT_FORMAT,
+        "config": cfg.model_dump(mode="json"),
+        "state_dict": model.state_dict(),
+        "extra": dict(extra or {}),
+    }
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save(payload, tmp)
+    tmp.replace(path)  # a crash mid-write never leaves a half checkpoint under the real name
+
+
+def load_checkpoint(
+    path: str | Path, map_location: str | torch.device = "cpu"
+) -> tuple[FasterRCNN, DetectorConfig, dict[str, Any]]:
+    """(model in eval mode, its config, the extra dict) from a `save_checkpoint` file."""
+    try:
+        payload = torch.load(Path(path), map_location=map_location, weights_only=True)
+    except FileNotFoundError:
+        raise FileNotFoundError(f"detector checkpoint not found: {path}") from None
+    if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
+        raise ValueError(f"{path}: not a detector checkpoint (want format {CHECKPOINT_FORMAT!r})")
+    cfg = DetectorConfig.model_validate(payload["config"])
+    model = FasterRCNN(cfg)
+    model.load_state_dict(payload["state_dict"])
+    model.eval()
+    return model, cfg, payload.get("extra", {})
+
+
+def load_model(
+    path: str | Path, map_location: str | torch.device = "cpu"
+) -> tuple[FasterRCNN, DetectorConfig]:
+    """(model in eval mode, its config) from a `save_checkpoint` file."""
+    model, cfg, _ = load_checkpoint(path, map_location)
+    return model, cfg
+
+
+def build_model(cfg: DetectorConfig) -> FasterRCNN:
+    """The model `cfg` describes: its `weights` loaded if set, else freshly initialised.
+
+    Shape-defining fields must agree with the checkpoint's; the rest (thresholds, top-N)
+    come from `cfg`, so post-processing can be tuned without retraining.
+    """
+    if cfg.weights is None:
+        return FasterRCNN(cfg)
+    loaded, ckpt_cfg = load_model(cfg.weights)
+    mismatched = [
+        f for f in ARCHITECTURE_FIELDS if getattr(cfg, f) != getattr(ckpt_cfg, f)
+    ]
+    if mismatched:
+        detail = ", ".join(
+            f"{f}: config {getattr(cfg, f)!r} vs checkpoint {getattr(ckpt_cfg, f)!r}"
+            for f in mismatched
+        )
+        raise ValueError(f"[detector] weights {cfg.weights} do not fit the config ({detail})")
+    model = FasterRCNN(cfg)
+    model.load_state_dict(loaded.state_dict())
+    model.eval()
+    return model
+
+
+def apply_torch_threads(cfg: DetectorConfig) -> None:
+    """Set torch's intra-op threads (call before the first torch op, see DESIGN pitfalls).
+
+    The inter-op pool can be sized only once per process and only before it starts;
+    later calls leave it as it is.
+    """
+    torch.set_num_threads(cfg.torch_threads)
+    try:
+        torch.set_num_interop_threads(1)
+    except RuntimeError:
+        pass  # already set, or parallel work already ran: keep what the process has
+
+
+def count_parameters(model: nn.Module) -> int:
+    """Number of trainable parameters."""
+    return sum(p.numel() for p in model.parameters() if p.requires_grad)

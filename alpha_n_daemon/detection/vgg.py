@@ -1,0 +1,60 @@
+"""VGG16 backbone (conv1_1 .. conv5_3) as Faster R-CNN uses it: features at stride 16.
+
+Plain conv + ReLU as in the reference design (no BatchNorm), built from
+`caffe_sizes.VGG16_LAYERS` so the size arithmetic and the network cannot drift apart.
+Max-pooling uses `ceil_mode=True`, which is Caffe's rounding (eq. 6). Channel widths are
+scaled by `width_multiplier` for the Raspberry Pi; 1.0 is the paper's 64..512.
+"""
+
+from __future__ import annotations
+
+from collections import OrderedDict
+
+from torch import Tensor, nn
+
+from alpha_n_daemon.detection.caffe_sizes import VGG16_FEATURE_STRIDE, VGG16_LAYERS
+
+
+def scaled_width(channels: int, width_multiplier: float) -> int:
+    """channels x multiplier, rounded to a multiple of 8 (SIMD-friendly), at least 8."""
+    if width_multiplier <= 0:
+        raise ValueError(f"width_multiplier must be > 0, got {width_multiplier}")
+    return max(8, int(round(channels * width_multiplier / 8.0)) * 8)
+
+
+class VGG16Backbone(nn.Module):
+    """[N, 3, H, W] image -> [N, C, H', W'] conv5_3 features (after ReLU), H' ~ H / 16."""
+
+    stride: int = VGG16_FEATURE_STRIDE
+
+    def __init__(self, width_multiplier: float = 1.0):
+        super().__init__()
+        layers: OrderedDict[str, nn.Module] = OrderedDict()
+        in_ch = 3
+        for spec in VGG16_LAYERS:
+            if spec.kind == "conv":
+                out_ch = scaled_width(spec.channels, width_multiplier)
+                layers[spec.name] = nn.Conv2d(
+                    in_ch, out_ch, spec.kernel, stride=spec.stride, padding=spec.pad
+                )
+                layers["relu" + spec.name[4:]] = nn.ReLU(inplace=True)
+                in_ch = out_ch
+            else:
+                layers[spec.name] = nn.MaxPool2d(
+                    spec.kernel, stride=spec.stride, padding=spec.pad, ceil_mode=True
+                )
+        self.body = nn.Sequential(layers)
+        self.out_channels = in_ch
+        self._init_weights()
+
+    def _init_weights(self) -> None:
+        # Without BatchNorm and without ImageNet weights, Kaiming (fan_out, ReLU) keeps the
+        # activations' scale roughly constant through 13 layers, so training from scratch
+        # does not start with vanishing features.
+        for m in self.modules():
+            if isinstance(m, nn.Conv2d):
+                nn.init.kaiming_normal_(m.weight, mode="fan_out", nonlinearity="relu")
+                nn.init.zeros_(m.bias)
+
+    def forward(self, images: Tensor) -> Tensor:
+        return self.body(images)

@@ -1,0 +1,124 @@
+"""The simulated devices: motors, RFID reader, camera and a ground-truth obstacle detector.
+
+Each one is a thin view onto the shared SimWorld and implements the same interface as the
+hardware driver it stands in for, so the tasks cannot tell them apart.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from alpha_n_daemon.drivers.base import Camera, EncoderReading, MotorDriver, RfidReader, TagRead
+from alpha_n_daemon.drivers.sim.world import SimTag, SimWorld
+from alpha_n_daemon.messages import Sighting
+
+
+class SimMotorDriver(MotorDriver):
+    def __init__(self, world: SimWorld):
+        self.world = world
+        self.counts_per_wheel_rev = world.counts_per_rev
+        self.stopped_count = 0  # how many times stop() was called (for tests and logs)
+
+    def set_outputs(self, left: float, right: float) -> None:
+        self.world.sync()
+        self.world.left.duty = max(-1.0, min(1.0, left))
+        self.world.right.duty = max(-1.0, min(1.0, right))
+
+    def read_encoders(self) -> EncoderReading:
+        w = self.world
+        w.sync()
+        return EncoderReading(
+            w.encoder_counts(w.left), w.encoder_counts(w.right),
+            w.edge_interval(w.left), w.edge_interval(w.right),
+        )
+
+    def stop(self) -> None:
+        self.world.sync()
+        self.world.left.duty = 0.0
+        self.world.right.duty = 0.0
+        self.stopped_count += 1
+
+    @property
+    def outputs(self) -> tuple[float, float]:
+        return self.world.left.duty, self.world.right.duty
+
+
+class SimRfidReader(RfidReader):
+    """Reads a tag when the antenna is within `tag_read_radius_m` of it.
+
+    Each pass over a tag is read with `tag_read_probability` (decided once, on entering the
+    field): a tag that is missed stays missed for that pass, as on a real floor where the
+    tag is bent or the robot passes too fast.
+    """
+
+    def __init__(self, world: SimWorld, reader_offset_m: float):
+        self.world = world
+        self.offset = reader_offset_m
+        self._pass: dict[str, bool] = {}  # node id -> readable during the current pass
+
+    def poll(self) -> TagRead | None:
+        w = self.world
+        w.sync()
+        rx, ry = w.reader_position(self.offset)
+        radius = w.cfg.simulation.tag_read_radius_m
+        found: SimTag | None = None
+        for tag in w.tags:
+            inside = math.hypot(tag.x - rx, tag.y - ry) <= radius
+            if not inside:
+                self._pass.pop(tag.node_id, None)
+                continue
+            if tag.node_id not in self._pass:
+                self._pass[tag.node_id] = bool(w.rng.random() < w.cfg.simulation.tag_read_probability)
+            if self._pass[tag.node_id] and found is None:
+                found = tag
+        return None if found is None else TagRead(found.uid, found.block)
+
+
+class SimCamera(Camera):
+    """Stands in for the camera; the ground-truth detector reads the world, not the image."""
+
+    def __init__(self, world: SimWorld):
+        self.world = world
+        self._blank = np.zeros((1, 1, 3), np.uint8)
+
+    def read(self) -> np.ndarray:
+        self.world.sync()
+        return self._blank
+
+
+class GroundTruthDetector:
+    """A simulated detector: reports the world's obstacles inside the camera's view.
+
+    Placeholder for the Faster R-CNN in simulated missions: same output type (sightings in
+    the robot frame), with the camera's field of view, range and a little range noise.
+    """
+
+    def __init__(self, world: SimWorld, hfov_deg: float = 62.2, max_range_m: float = 4.0,
+                 camera_forward_m: float | None = None):
+        self.world = world
+        self.half_fov = math.radians(hfov_deg) / 2
+        self.max_range = max_range_m
+        self.camera_forward = world.cfg.robot.radius_m if camera_forward_m is None else camera_forward_m
+
+    def detect(self, _image: np.ndarray) -> list[Sighting]:
+        w = self.world
+        w.sync()
+        cx = w.x + self.camera_forward * math.cos(w.theta)
+        cy = w.y + self.camera_forward * math.sin(w.theta)
+        out = []
+        for ob in w.present_obstacles():
+            dx, dy = ob.x - cx, ob.y - cy
+            centre = math.hypot(dx, dy)
+            bearing = math.atan2(dy, dx) - w.theta
+            bearing = math.atan2(math.sin(bearing), math.cos(bearing))
+            distance = centre - ob.radius_m  # the near surface is what the box bottom shows
+            if centre <= 0 or distance > self.max_range:
+                continue
+            # any part of the disc inside the field of view counts
+            if abs(bearing) - math.asin(min(1.0, ob.radius_m / max(centre, 1e-6))) > self.half_fov:
+                continue
+            noisy = max(0.0, distance * (1.0 + 0.02 * float(w.rng.standard_normal())))
+            out.append(Sighting(ob.cls, 0.95, bearing, noisy, 2 * ob.radius_m))
+        return out

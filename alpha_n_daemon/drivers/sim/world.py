@@ -1,0 +1,173 @@
+"""One simulated world shared by the simulated motors, RFID reader and camera.
+
+The world is integrated lazily: every driver call first brings it up to the event loop's
+current time (`sync`), in small fixed sub-steps, from the duties the motors were last given.
+That keeps it exact under virtual time (the clock may jump by two minutes at once) and
+deterministic for a seed (one numpy Generator, consumed in a fixed order).
+
+Physics, deliberately simple but with the errors that matter to the robot:
+- each wheel is a DC motor: first-order speed response to its duty (time constant
+  `motor_tau_s`, free speed `free_rpm` at full duty);
+- each wheel's ground speed differs from its rim speed by a slowly varying slip (an
+  Ornstein-Uhlenbeck process), so odometry drifts the way it does on a real floor;
+- the encoder counts the rim, quantised to counts, with a little read noise;
+- the robot moves by differential-drive kinematics from the two ground speeds;
+- tags lie at the map's nodes; obstacles are discs placed in grid coordinates.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from alpha_n_daemon.config import AlphaNConfig
+from alpha_n_daemon.planning.floor_map import FloorMap
+from alpha_n_daemon.rfid.payload import encode_payload
+
+SUBSTEP_S = 0.005
+
+
+@dataclass
+class SimWheel:
+    duty: float = 0.0
+    rpm: float = 0.0  # rim speed
+    revolutions: float = 0.0  # rim revolutions, cumulative
+    slip: float = 0.0  # ground speed = rim speed x (1 + slip)
+    last_edge_t: float | None = None
+    edge_interval_s: float | None = None
+
+
+@dataclass(frozen=True)
+class SimTag:
+    node_id: str
+    x: float
+    y: float
+    uid: bytes
+    block: bytes
+
+
+@dataclass
+class SimObstacleState:
+    x: float
+    y: float
+    radius_m: float
+    cls: str
+    appear_at_s: float
+    remove_at_s: float | None
+    in_contact: bool = False
+
+    def present(self, t: float) -> bool:
+        return t >= self.appear_at_s and (self.remove_at_s is None or t < self.remove_at_s)
+
+
+@dataclass
+class SimWorld:
+    cfg: AlphaNConfig
+    floor_map: FloorMap
+    clock: Callable[[], float]
+    counts_per_rev: float
+    free_rpm: float
+    motor_tau_s: float = 0.06
+    x: float = 0.0
+    y: float = 0.0
+    theta: float = 0.0
+    t: float = field(init=False)
+    left: SimWheel = field(default_factory=SimWheel)
+    right: SimWheel = field(default_factory=SimWheel)
+    collisions: int = 0
+    distance_m: float = 0.0
+    tags: list[SimTag] = field(default_factory=list)
+    obstacles: list[SimObstacleState] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        self.t = self.clock()
+        self.rng = np.random.default_rng(self.cfg.simulation.seed)
+        sim = self.cfg.simulation
+        untagged = set(sim.untagged_nodes)
+        for node in self.floor_map.nodes:
+            if node.id in untagged:
+                continue
+            x, y = self.floor_map.position_m(node.id)
+            uid = (0xA0000000 + node.index * 7919).to_bytes(4, "big")
+            self.tags.append(SimTag(node.id, x, y, uid, encode_payload(node.id)))
+        cell = self.floor_map.cell_size_m
+        for ob in sim.obstacles:
+            self.obstacles.append(SimObstacleState(
+                ob.col * cell, -ob.row * cell, ob.radius_m, ob.cls, ob.appear_at_s, ob.remove_at_s))
+
+    @classmethod
+    def at_node(cls, cfg: AlphaNConfig, floor_map: FloorMap, clock: Callable[[], float],
+                node_id: str, theta: float, counts_per_rev: float, free_rpm: float) -> "SimWorld":
+        world = cls(cfg, floor_map, clock, counts_per_rev, free_rpm)
+        world.x, world.y = floor_map.position_m(node_id)
+        world.theta = theta
+        return world
+
+    # ------------------------------------------------------------------ integration
+
+    def sync(self) -> None:
+        """Integrate from the last sync to the loop's current time."""
+        now = self.clock()
+        while self.t < now - 1e-12:
+            dt = min(SUBSTEP_S, now - self.t)
+            self._step(dt)
+            self.t += dt
+
+    def _step(self, dt: float) -> None:
+        sim = self.cfg.simulation
+        robot = self.cfg.robot
+        decay = math.exp(-dt / sim.slip_correlation_s)
+        noise = sim.wheel_slip * math.sqrt(1.0 - decay * decay)
+        ground = []
+        for wheel in (self.left, self.right):
+            target = wheel.duty * self.free_rpm
+            wheel.rpm += (target - wheel.rpm) * (1.0 - math.exp(-dt / self.motor_tau_s))
+            before = wheel.revolutions * self.counts_per_rev
+            wheel.revolutions += wheel.rpm / 60.0 * dt
+            after = wheel.revolutions * self.counts_per_rev
+            if math.floor(before) != math.floor(after):  # an encoder edge in this sub-step
+                frac = (math.ceil(before) - before) / max(abs(after - before), 1e-12)
+                edge_t = self.t + min(1.0, abs(frac)) * dt
+                if wheel.last_edge_t is not None:
+                    wheel.edge_interval_s = edge_t - wheel.last_edge_t
+                wheel.last_edge_t = edge_t
+            wheel.slip = wheel.slip * decay + noise * float(self.rng.standard_normal())
+            ground.append(wheel.rpm / 60.0 * math.pi * robot.wheel_diameter_m * (1.0 + wheel.slip))
+        v = 0.5 * (ground[0] + ground[1])
+        omega = (ground[1] - ground[0]) / robot.track_width_m
+        mid_theta = self.theta + 0.5 * omega * dt
+        self.x += v * math.cos(mid_theta) * dt
+        self.y += v * math.sin(mid_theta) * dt
+        self.theta = math.atan2(math.sin(self.theta + omega * dt), math.cos(self.theta + omega * dt))
+        self.distance_m += abs(v) * dt
+        self._check_contacts()
+
+    def _check_contacts(self) -> None:
+        for ob in self.obstacles:
+            touching = ob.present(self.t) and math.hypot(ob.x - self.x, ob.y - self.y) < (
+                ob.radius_m + self.cfg.robot.radius_m)
+            if touching and not ob.in_contact:
+                self.collisions += 1
+            ob.in_contact = touching
+
+    # ------------------------------------------------------------------ sensors
+
+    def encoder_counts(self, wheel: SimWheel) -> int:
+        noise = self.cfg.simulation.encoder_noise_counts * float(self.rng.standard_normal())
+        return math.floor(wheel.revolutions * self.counts_per_rev + noise)
+
+    def edge_interval(self, wheel: SimWheel) -> float | None:
+        if wheel.last_edge_t is None or wheel.edge_interval_s is None:
+            return None
+        if self.t - wheel.last_edge_t > 4 * wheel.edge_interval_s:
+            return None  # stale: the wheel has slowed or stopped since
+        return wheel.edge_interval_s
+
+    def reader_position(self, offset_m: float) -> tuple[float, float]:
+        return self.x + offset_m * math.cos(self.theta), self.y + offset_m * math.sin(self.theta)
+
+    def present_obstacles(self) -> list[SimObstacleState]:
+        return [ob for ob in self.obstacles if ob.present(self.t)]

@@ -1,0 +1,1 @@
+"""Where the robot is: wheel odometry between tags, re-calibration at tags."""

@@ -1,0 +1,31 @@
+"""The mission report `alpha-n run --report FILE` writes (JSON)."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+
+@dataclass
+class MissionResult:
+    mission_id: str
+    source: str
+    destination: str
+    route: list[str] = field(default_factory=list)
+    return_route: list[str] = field(default_factory=list)
+    visited: list[str] = field(default_factory=list)  # nodes in the order their tags were read
+    status: str = "failed"  # "completed" | "failed"
+    failure: str | None = None
+    sim_time_s: float = 0.0  # loop-clock duration (virtual seconds in simulation)
+    distance_m: float = 0.0  # odometry
+    collisions: int | None = None  # known only in simulation
+    tags_missed: list[str] = field(default_factory=list)
+    blocked_s: float = 0.0  # time spent stopped for obstacles
+
+
+def write_report(path: str | Path, results: list[MissionResult], extra: dict | None = None) -> None:
+    doc = {"missions": [asdict(r) for r in results], **(extra or {})}
+    tmp = Path(f"{path}.tmp")
+    tmp.write_text(json.dumps(doc, indent=2) + "\n", encoding="utf-8")
+    tmp.replace(path)  # never leave a half-written report behind

@@ -1,0 +1,1 @@
+"""From detections to the binary "path blocked" result the path planner uses."""

@@ -1,0 +1,32 @@
+"""All the channels of one daemon, in one place, so every task is handed the same bus."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from alpha_n_daemon.messages import Fault, ObstacleReport, Pose, TagEvent, WheelCommand, WheelState
+from alpha_n_daemon.runtime.channels import Events, Latest
+
+
+@dataclass(frozen=True, slots=True)
+class NodeObservation:
+    """A tag read, as the localization task saw it (forwarded to the executor)."""
+
+    tag: TagEvent
+    recalibrated: bool
+    correction_m: float
+    note: str
+
+
+@dataclass
+class Bus:
+    # sampled state: newest value wins
+    wheel_commands: Latest[WheelCommand] = field(default_factory=lambda: Latest("wheel_commands"))
+    wheel_states: Latest[WheelState] = field(default_factory=lambda: Latest("wheel_states"))
+    pose: Latest[Pose] = field(default_factory=lambda: Latest("pose"))
+    obstacles: Latest[ObstacleReport] = field(default_factory=lambda: Latest("obstacles"))
+    # events: never lost
+    tag_reads: Events[TagEvent] = field(default_factory=lambda: Events("tag_reads"))
+    node_observations: Events[NodeObservation] = field(
+        default_factory=lambda: Events("node_observations"))
+    faults: Events[Fault] = field(default_factory=lambda: Events("faults"))

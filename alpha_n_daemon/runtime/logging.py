@@ -1,0 +1,53 @@
+"""structlog set-up: readable console lines on a terminal, JSON lines for machines.
+
+Every line carries `event`, `timestamp` (UTC, ISO 8601), `level`, the task's logger name,
+the loop clock `t` (virtual seconds in simulation) and, while a mission runs, `mission_id`.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import sys
+from typing import Any, Literal, TextIO
+
+import structlog
+
+from alpha_n_daemon.tasks.executor import MissionContext
+
+LogFormat = Literal["console", "json"]
+
+
+def _stamp(context: MissionContext):
+    def processor(_logger: Any, _name: str, event: dict[str, Any]) -> dict[str, Any]:
+        if context.mission_id is not None:
+            event.setdefault("mission_id", context.mission_id)
+        try:
+            event.setdefault("t", round(asyncio.get_running_loop().time(), 3))
+        except RuntimeError:
+            pass  # not inside the loop (start-up, shutdown)
+        return event
+
+    return processor
+
+
+def configure_logging(fmt: LogFormat | None, context: MissionContext, level: str = "info",
+                      stream: TextIO | None = None) -> None:
+    stream = stream or sys.stdout
+    if fmt is None:
+        fmt = "console" if stream.isatty() else "json"
+    renderer = (structlog.processors.JSONRenderer() if fmt == "json"
+                else structlog.dev.ConsoleRenderer(colors=stream.isatty()))
+    structlog.configure(
+        processors=[
+            structlog.contextvars.merge_contextvars,
+            structlog.processors.add_log_level,
+            structlog.processors.TimeStamper(fmt="iso", utc=True),
+            _stamp(context),
+            structlog.processors.format_exc_info if fmt == "json" else structlog.dev.set_exc_info,
+            renderer,
+        ],
+        wrapper_class=structlog.make_filtering_bound_logger(logging.getLevelName(level.upper())),
+        logger_factory=structlog.PrintLoggerFactory(stream),
+        cache_logger_on_first_use=False,
+    )

@@ -1,0 +1,76 @@
+"""An asyncio event loop whose clock jumps ahead whenever every task is waiting.
+
+The simulated robot runs the same task code as the real one; only the clock differs. An
+asyncio loop sleeps in `selector.select(timeout)` until the next timer is due. Here that
+sleep is skipped: the loop first checks (without blocking) whether any I/O is ready, and if
+nothing is, moves its virtual clock forward by `timeout` and returns, so the due timer fires
+at once. Two minutes of waiting at the destination take microseconds.
+
+Rules that keep this deterministic (see ../shared/DESIGN.md, pitfalls):
+- every task reads time from `loop.time()`, never `time.monotonic()`;
+- nothing in a virtual-time run may depend on threads (they run in real time while the
+  clock jumps): simulated drivers are called inline, not through worker threads;
+- real I/O (a signal arriving on the loop's wake-up pipe) still works: it is polled at
+  every step, and a loop with no timers at all blocks on it for real.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import selectors
+
+
+class _JumpingSelector(selectors.BaseSelector):
+    """Wraps the loop's real selector; turns waiting into clock jumps."""
+
+    def __init__(self, real: selectors.BaseSelector, loop: "VirtualTimeLoop"):
+        self._real = real
+        self._loop = loop
+
+    def select(self, timeout: float | None = None):
+        ready = self._real.select(0)
+        if ready or timeout == 0:
+            return ready
+        if timeout is None:  # no timer pending: only outside I/O can wake us
+            return self._real.select(None)
+        self._loop.advance(timeout)
+        return []
+
+    # The rest is plain delegation.
+    def register(self, fileobj, events, data=None):
+        return self._real.register(fileobj, events, data)
+
+    def unregister(self, fileobj):
+        return self._real.unregister(fileobj)
+
+    def modify(self, fileobj, events, data=None):
+        return self._real.modify(fileobj, events, data)
+
+    def close(self) -> None:
+        self._real.close()
+
+    def get_key(self, fileobj):
+        return self._real.get_key(fileobj)
+
+    def get_map(self):
+        return self._real.get_map()
+
+
+class VirtualTimeLoop(asyncio.SelectorEventLoop):
+    """`loop.time()` starts at `start` and only moves when the loop would otherwise sleep."""
+
+    def __init__(self, start: float = 0.0):
+        super().__init__(selectors.DefaultSelector())
+        self._virtual_now = start
+        self._selector = _JumpingSelector(self._selector, self)
+
+    def time(self) -> float:
+        return self._virtual_now
+
+    def advance(self, seconds: float) -> None:
+        if seconds > 0:
+            self._virtual_now += seconds
+
+
+def new_event_loop(virtual: bool) -> asyncio.AbstractEventLoop:
+    return VirtualTimeLoop() if virtual else asyncio.new_event_loop()

@@ -1,0 +1,275 @@
+"""The path executor: performs the configured delivery missions (paper sections 3, 4, 6).
+
+For each mission: plan the route (Dijkstra), turn it into grid moves (Grid Count Method),
+drive each move (turn in place, follow the corridor on the odometry pose), verify each node
+by its tag as it is read, wait at the destination (the delivery), then drive the backtrack
+route. A blocked or unknown path ahead stops the robot and waits. Commands go to the speed
+loop as wheel RPM, every control period, so the speed loop's watchdog sees a live executor.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import uuid
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import structlog
+
+from alpha_n_daemon.config import AlphaNConfig, MissionConfig
+from alpha_n_daemon.driving.follower import Segment, follow_command, turn_command, wrap
+from alpha_n_daemon.messages import ObstacleReport, PathState, Pose, WheelCommand
+from alpha_n_daemon.mission_report import MissionResult
+from alpha_n_daemon.navigation.kinematics import wheel_rpm_from_twist
+from alpha_n_daemon.perception.path_assessment import forward_and_lateral
+from alpha_n_daemon.planning import FloorMap, GridMove, RoutePlanner, Turn, grid_moves
+from alpha_n_daemon.planning.grid_count import HEADING_RAD
+from alpha_n_daemon.planning.planner import PlanningError
+from alpha_n_daemon.runtime.bus import Bus, NodeObservation
+
+log = structlog.get_logger("executor")
+
+
+class MissionFailed(Exception):
+    pass
+
+
+@dataclass
+class MissionContext:
+    """What the log processor stamps on every line while a mission runs."""
+
+    mission_id: str | None = None
+
+
+class PathExecutor:
+    def __init__(self, cfg: AlphaNConfig, floor_map: FloorMap, bus: Bus,
+                 distance_m: Callable[[], float], collisions: Callable[[], int] | None,
+                 context: MissionContext):
+        self.cfg = cfg
+        self.map = floor_map
+        self.planner = RoutePlanner(floor_map)
+        self.bus = bus
+        self.distance_m = distance_m
+        self.collisions = collisions
+        self.context = context
+        self.period = cfg.runtime.control_period_s
+        self.results: list[MissionResult] = []
+        self._result: MissionResult | None = None
+        self._pending: dict[str, float] = {}  # node -> odometry distance at which it is missed
+        self._deadline = math.inf
+        self._blocked_since: float | None = None
+
+    # ------------------------------------------------------------------ missions
+
+    async def run(self) -> list[MissionResult]:
+        for index, mission in enumerate(self.cfg.missions):
+            await self.run_mission(index, mission)
+        return self.results
+
+    async def run_mission(self, index: int, mission: MissionConfig) -> MissionResult:
+        loop = asyncio.get_running_loop()
+        mission_id = f"{index + 1}-{uuid.uuid4().hex[:8]}"
+        self.context.mission_id = mission_id
+        result = MissionResult(mission_id, mission.source, mission.destination)
+        self.results.append(result)  # listed from the start: a stopped daemon still reports it
+        self._result = result
+        start_t, start_distance = loop.time(), self.distance_m()
+        start_collisions = self.collisions() if self.collisions else None
+        self._deadline = start_t + self.cfg.runtime.mission_timeout_s
+        log.info("mission_started", source=mission.source, destination=mission.destination,
+                 wait_s=mission.wait_s)
+        try:
+            route = self._plan(mission.source, mission.destination)
+            result.route = list(route)
+            self._pending[mission.source] = math.inf  # the robot starts on the source's tag
+            await self._await_tag(mission.source)
+            heading = await self._drive_route(route, mission.start_heading)
+            log.info("delivered", node=mission.destination, waiting_s=mission.wait_s)
+            await self._hold(mission.wait_s)
+            if mission.return_to_source:
+                back = self._plan(mission.destination, mission.source)
+                result.return_route = list(back)
+                await self._drive_route(back, heading)
+            result.status = "completed"
+        except MissionFailed as exc:
+            result.status, result.failure = "failed", str(exc)
+            log.error("mission_failed", reason=str(exc))
+        except asyncio.CancelledError:
+            result.status, result.failure = "failed", "interrupted: the daemon was stopped"
+            raise
+        finally:
+            self._command(0.0, 0.0)
+            result.sim_time_s = round(loop.time() - start_t, 3)
+            result.distance_m = round(self.distance_m() - start_distance, 3)
+            if start_collisions is not None and self.collisions:
+                result.collisions = self.collisions() - start_collisions
+            self._pending.clear()
+        if result.status == "completed":
+            log.info("mission_completed", visited=result.visited, sim_time_s=result.sim_time_s,
+                     distance_m=result.distance_m, tags_missed=result.tags_missed)
+        self.context.mission_id = None
+        return result
+
+    def _plan(self, source: str, destination: str) -> tuple[str, ...]:
+        try:
+            route = self.planner.shortest_route(source, destination)
+        except PlanningError as exc:
+            raise MissionFailed(str(exc)) from None
+        log.info("route_planned", route=list(route.nodes), cost_m=route.cost_m)
+        return route.nodes
+
+    # ------------------------------------------------------------------ driving
+
+    async def _drive_route(self, route: tuple[str, ...], heading: str | None) -> str | None:
+        moves = grid_moves(self.map, route, heading)
+        for i, move in enumerate(moves):
+            nxt = moves[i + 1] if i + 1 < len(moves) else None
+            target = HEADING_RAD[move.heading]
+            if abs(wrap(target - self._pose().theta)) > math.radians(5) or move.turn != Turn.STRAIGHT:
+                await self._turn_to(target)
+            # expected from the start of the move: the reader may reach the tag a little
+            # before the axle reaches the node
+            self._pending[move.to_node] = math.inf
+            await self._follow(move, stop_at_end=nxt is None or nxt.turn != Turn.STRAIGHT)
+            if move.to_node in self._pending:  # not read yet: missed once we are well past it
+                self._pending[move.to_node] = self.distance_m() + self.cfg.rfid.miss_distance_m
+            heading = move.heading
+        await self._await_tag(route[-1])
+        return heading
+
+    async def _turn_to(self, theta: float) -> None:
+        while True:
+            pose = await self._tick()
+            omega, done = turn_command(pose, theta, self.cfg.robot.turn_rate_rps)
+            if done:
+                self._command(0.0, 0.0)
+                return
+            self._drive(0.0, omega)
+
+    async def _follow(self, move: GridMove, stop_at_end: bool) -> None:
+        x0, y0 = self.map.position_m(move.from_node)
+        x1, y1 = self.map.position_m(move.to_node)
+        segment = Segment(x0, y0, x1, y1)
+        robot = self.cfg.robot
+        while True:
+            pose = await self._tick()
+            cap = self._obstacle_speed_cap(pose.t)
+            if cap == 0.0:
+                self._command(0.0, 0.0)
+                continue
+            v, omega, arrived = follow_command(pose, segment, robot.cruise_speed_mps,
+                                               robot.max_accel_mps2, robot.turn_rate_rps,
+                                               stop_at_end, cap)
+            if arrived:
+                if stop_at_end:
+                    self._command(0.0, 0.0)
+                return
+            self._drive(v, omega)
+
+    def _obstacle_speed_cap(self, now: float) -> float | None:
+        """0 when the robot must stop; a speed limit near an obstacle; None when clear."""
+        report = self.bus.obstacles.value
+        stale = report is None or report.age(now) > self.cfg.runtime.obstacle_report_max_age_s
+        state = PathState.UNKNOWN if stale else report.state
+        if state is not PathState.CLEAR:
+            self._note_blocked(now, state, report)
+            return 0.0
+        self._note_clear(now)
+        if report.nearest is None:
+            return None
+        robot = self.cfg.robot
+        ahead = forward_and_lateral(report.nearest)[0]
+        fraction = (ahead - robot.stop_distance_m) / (robot.slow_distance_m - robot.stop_distance_m)
+        return robot.cruise_speed_mps * max(0.15, min(1.0, fraction))
+
+    def _note_blocked(self, now: float, state: PathState, report: ObstacleReport | None) -> None:
+        if self._blocked_since is None:
+            self._blocked_since = now
+            nearest = report.nearest if report is not None else None
+            log.warning("path_blocked", state=state.value,
+                        obstacle=None if nearest is None else nearest.cls,
+                        distance_m=None if nearest is None else round(nearest.distance_m, 2))
+        if now - self._blocked_since > self.cfg.runtime.blocked_timeout_s:
+            raise MissionFailed(
+                f"path blocked for more than {self.cfg.runtime.blocked_timeout_s:g} s")
+
+    def _note_clear(self, now: float) -> None:
+        if self._blocked_since is not None:
+            waited = now - self._blocked_since
+            if self._result is not None:
+                self._result.blocked_s = round(self._result.blocked_s + waited, 3)
+            log.info("path_clear", waited_s=round(waited, 2))
+            self._blocked_since = None
+
+    async def _hold(self, seconds: float) -> None:
+        loop = asyncio.get_running_loop()
+        until = loop.time() + seconds
+        while loop.time() < until:
+            await self._tick()
+            self._command(0.0, 0.0)
+
+    # ------------------------------------------------------------------ tags
+
+    async def _await_tag(self, node_id: str) -> None:
+        """Stopped on a node whose tag is still expected: give it a moment to be read, then
+        settle the verdict (verified by _observe, or missed)."""
+        loop = asyncio.get_running_loop()
+        until = loop.time() + self.cfg.runtime.tag_grace_s
+        while node_id in self._pending and loop.time() < until:
+            await self._tick()
+            self._command(0.0, 0.0)
+        if self._pending.pop(node_id, None) is not None:
+            self._missed(node_id)
+
+    def _observe(self, obs: NodeObservation) -> None:
+        result = self._result
+        node = obs.tag.node_id
+        if result is None:
+            return
+        if result.visited and result.visited[-1] == node:
+            return  # the same tag again (resting on it)
+        if node in self._pending:
+            del self._pending[node]
+            result.visited.append(node)
+            log.info("node_verified", node=node, recalibrated=obs.recalibrated,
+                     correction_m=None if math.isnan(obs.correction_m) else round(obs.correction_m, 3))
+        else:
+            log.warning("unexpected_tag", node=node, expected=sorted(self._pending))
+
+    def _missed(self, node_id: str) -> None:
+        if self._result is not None:
+            self._result.tags_missed.append(node_id)
+        log.warning("tag_missed", node=node_id,
+                    detail="no tag read at this node: position from odometry only")
+
+    # ------------------------------------------------------------------ plumbing
+
+    async def _tick(self) -> Pose:
+        await asyncio.sleep(self.period)
+        for obs in self.bus.node_observations.drain():
+            self._observe(obs)
+        travelled = self.distance_m()
+        for node, limit in list(self._pending.items()):
+            if travelled > limit:
+                del self._pending[node]
+                self._missed(node)
+        now = asyncio.get_running_loop().time()
+        if now > self._deadline:
+            raise MissionFailed(
+                f"mission took longer than {self.cfg.runtime.mission_timeout_s:g} s")
+        return self._pose()
+
+    def _pose(self) -> Pose:
+        pose = self.bus.pose.value
+        assert pose is not None, "the localization task publishes a pose before we start"
+        return pose
+
+    def _drive(self, v: float, omega: float) -> None:
+        robot = self.cfg.robot
+        left, right = wheel_rpm_from_twist(v, omega, robot.wheel_diameter_m, robot.track_width_m)
+        self._command(left, right)
+
+    def _command(self, left_rpm: float, right_rpm: float) -> None:
+        now = asyncio.get_running_loop().time()
+        self.bus.wheel_commands.publish(WheelCommand(left_rpm, right_rpm, now))
