@@ -172,6 +172,11 @@ def parse_config(text: str, source: str = "<config>") -> AlphaNConfig:
     except tomllib.TOMLDecodeError as exc:
         # tomllib's message ends with "(at line L, column C)": that is the line to name.
         raise ConfigError(source, [ConfigProblem("toml", f"syntax error: {exc}")]) from None
+    return validate_config(raw, source)
+
+
+def validate_config(raw: dict, source: str = "<config>") -> AlphaNConfig:
+    """Validate an already-parsed TOML document (a dict of tables)."""
     try:
         cfg = AlphaNConfig.model_validate(raw)
     except ValidationError as exc:

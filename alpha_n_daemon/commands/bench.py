@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 
-from alpha_n_daemon.commands import CommandError
+from alpha_n_daemon.commands import CommandError, add_config_argument, load_config_or_exit
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -18,6 +18,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     planner.add_argument("--seed", type=int, default=1)
     planner.add_argument("--json", action="store_true")
     planner.set_defaults(handler=_planner)
+
+    loop = targets.add_parser("loop", help="speed-loop period error, idle vs busy detector")
+    add_config_argument(loop, required=False)
+    loop.add_argument("--seconds", type=float, default=20.0, help="per phase")
+    loop.add_argument("--json", action="store_true")
+    loop.set_defaults(handler=_loop)
 
 
 def _planner(args: argparse.Namespace) -> int:
@@ -32,3 +38,17 @@ def _planner(args: argparse.Namespace) -> int:
     else:
         print(format_result(result))
     return 0 if result.costs_agree else 1
+
+
+def _loop(args: argparse.Namespace) -> int:
+    from alpha_n_daemon.bench.loop_bench import format_loop_result, run_loop_bench
+
+    cfg = load_config_or_exit(args.config)
+    if cfg.runtime.backend != "sim":
+        raise CommandError("the loop benchmark runs on the simulated motors: backend = \"sim\"")
+    result = run_loop_bench(cfg, args.seconds)
+    if args.json:
+        print(json.dumps(result.__dict__))
+    else:
+        print(format_loop_result(result, cfg.motors.speed_loop.rate_hz))
+    return 0

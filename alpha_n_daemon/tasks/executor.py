@@ -30,6 +30,9 @@ from alpha_n_daemon.runtime.bus import Bus, NodeObservation
 
 log = structlog.get_logger("executor")
 
+#: once stopped for an obstacle, it must be this much farther than the stop distance to go on
+CLEAR_HYSTERESIS_M = 0.15
+
 
 class MissionFailed(Exception):
     pass
@@ -100,6 +103,9 @@ class PathExecutor:
             raise
         finally:
             self._command(0.0, 0.0)
+            if self._blocked_since is not None:
+                result.blocked_s = round(result.blocked_s + loop.time() - self._blocked_since, 3)
+                self._blocked_since = None
             result.sim_time_s = round(loop.time() - start_t, 3)
             result.distance_m = round(self.distance_m() - start_distance, 3)
             if start_collisions is not None and self.collisions:
@@ -172,6 +178,11 @@ class PathExecutor:
         report = self.bus.obstacles.value
         stale = report is None or report.age(now) > self.cfg.runtime.obstacle_report_max_age_s
         state = PathState.UNKNOWN if stale else report.state
+        if (state is PathState.CLEAR and self._blocked_since is not None
+                and report.nearest is not None
+                and forward_and_lateral(report.nearest)[0]
+                <= self.cfg.robot.stop_distance_m + CLEAR_HYSTERESIS_M):
+            state = PathState.BLOCKED  # not clear until clearly clear: no creeping stop-go
         if state is not PathState.CLEAR:
             self._note_blocked(now, state, report)
             return 0.0

@@ -19,7 +19,7 @@ class SimMotorDriver(MotorDriver):
     def __init__(self, world: SimWorld):
         self.world = world
         self.counts_per_wheel_rev = world.counts_per_rev
-        self.stopped_count = 0  # how many times stop() was called (for tests and logs)
+        self.stop_times: list[float] = []  # world time of every stop() (tests, logs)
 
     def set_outputs(self, left: float, right: float) -> None:
         self.world.sync()
@@ -38,7 +38,7 @@ class SimMotorDriver(MotorDriver):
         self.world.sync()
         self.world.left.duty = 0.0
         self.world.right.duty = 0.0
-        self.stopped_count += 1
+        self.stop_times.append(self.world.t)
 
     @property
     def outputs(self) -> tuple[float, float]:

@@ -1,0 +1,95 @@
+"""Speed-loop timing benchmark: the loop's period error, idle and beside a busy detector.
+
+The speed loop runs in a real-time event loop against the simulated motors; in the second
+phase the Faster R-CNN runs inference back to back on a worker thread (as the camera task
+does on the robot). The figure of merit is how late each period starts (p50/p99/max); the
+busy/idle ratio shows what inference costs the motor loop.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import threading
+from dataclasses import dataclass
+
+import numpy as np
+
+from alpha_n_daemon.config import AlphaNConfig
+from alpha_n_daemon.messages import WheelCommand
+from alpha_n_daemon.planning import FloorMap
+from alpha_n_daemon.runtime.bus import Bus
+from alpha_n_daemon.runtime.devices import build_devices
+from alpha_n_daemon.tasks.motor import SpeedLoop
+
+
+@dataclass(frozen=True)
+class LoopBenchResult:
+    idle: dict[str, float]
+    busy: dict[str, float]
+    inferences: int
+    inference_ms: float
+
+
+async def _run_phase(cfg: AlphaNConfig, seconds: float) -> dict[str, float]:
+    loop = asyncio.get_running_loop()
+    devices = build_devices(cfg, FloorMap.from_config(cfg.map), loop)
+    bus = Bus()
+    speed_loop = SpeedLoop(devices.motors, devices.motor_worker, cfg.motors, bus,
+                           lag_warn_s=1e9)  # measuring, not warning
+    task = asyncio.create_task(speed_loop.run())
+    end = loop.time() + seconds
+    while loop.time() < end:  # a live executor: fresh commands every 50 ms
+        bus.wheel_commands.publish(WheelCommand(150.0, 150.0, loop.time()))
+        await asyncio.sleep(0.05)
+    task.cancel()
+    try:
+        await task
+    except asyncio.CancelledError:
+        pass
+    return speed_loop.stats.summary_ms()
+
+
+def _busy_detector(stop: threading.Event, counter: list[float]) -> None:
+    import time
+
+    import torch
+
+    from alpha_n_daemon.detection.config import DetectorConfig
+    from alpha_n_daemon.detection.model import FasterRCNN
+
+    cfg = DetectorConfig()
+    model = FasterRCNN(cfg).eval()
+    frame = np.random.default_rng(0).integers(0, 255, (240, 320, 3), dtype=np.uint8)
+    with torch.inference_mode():
+        while not stop.is_set():
+            t0 = time.perf_counter()
+            model.detect(frame)
+            counter.append(time.perf_counter() - t0)
+
+
+def run_loop_bench(cfg: AlphaNConfig, seconds: float) -> LoopBenchResult:
+    import torch
+
+    torch.set_num_threads(1)  # one core for inference, one for everything else
+    idle = asyncio.run(_run_phase(cfg, seconds))
+    stop, times = threading.Event(), []
+    worker = threading.Thread(target=_busy_detector, args=(stop, times), daemon=True)
+    worker.start()
+    try:
+        busy = asyncio.run(_run_phase(cfg, seconds))
+    finally:
+        stop.set()
+        worker.join()
+    return LoopBenchResult(idle, busy, len(times), 1e3 * float(np.median(times)) if times else 0.0)
+
+
+def format_loop_result(r: LoopBenchResult, rate_hz: float) -> str:
+    rows = [f"speed loop period error at {rate_hz:g} Hz (how late each period started)",
+            f"  {'':22}{'idle':>10}{'busy detector':>16}{'ratio':>8}"]
+    for key in ("n", "p50_ms", "p99_ms", "max_ms", "overruns"):
+        a, b = r.idle.get(key, 0), r.busy.get(key, 0)
+        ratio = f"{b / a:8.2f}" if key.endswith("_ms") and a > 0 else ""
+        rows.append(f"  {key:22}{a:10.3f}{b:16.3f}{ratio}" if key.endswith("_ms")
+                    else f"  {key:22}{a:10d}{b:16d}")
+    rows.append(f"  detector: {r.inferences} inferences, median {r.inference_ms:.1f} ms each")
+    return "\n".join(rows)
