@@ -24,6 +24,7 @@ from alpha_n_daemon.config_base import StrictModel
 from alpha_n_daemon.map_config import MapConfig, check_map
 from alpha_n_daemon.motors.config import MotorsConfig
 from alpha_n_daemon.rfid.config import RfidConfig
+from alpha_n_daemon.rfid.table1 import decode_code
 
 Heading = Literal["N", "E", "S", "W"]
 
@@ -101,8 +102,10 @@ class SimulationConfig(StrictModel):
     tag_read_probability: float = Field(default=0.95, ge=0, le=1)
     #: the reader reads a tag within this distance of it
     tag_read_radius_m: float = Field(default=0.06, gt=0)
-    #: nodes whose tag is missing from the simulated floor (every other node has one)
-    untagged_nodes: list[str] = Field(default_factory=list)
+    #: nodes whose tag the map promises but the simulated floor lacks (lost or broken tags)
+    missing_tags: list[str] = Field(default_factory=list)
+    #: Table 1 codes written on some nodes' tags (node id -> "xx-yy-zz"); others carry none
+    tag_codes: dict[str, str] = Field(default_factory=dict)
     obstacles: list[SimObstacle] = Field(default_factory=list)
     #: detector latency in simulation (virtual seconds)
     detector_latency_s: float = Field(default=0.08, ge=0)
@@ -220,6 +223,13 @@ def _cross_checks(cfg: AlphaNConfig) -> Iterator[tuple[str, str]]:
             node = getattr(mission, key)
             if node not in node_ids:
                 yield f"missions[{i}].{key}", f"unknown node {node!r}"
-    for i, node in enumerate(cfg.simulation.untagged_nodes):
+    for node, code in cfg.simulation.tag_codes.items():
         if node not in node_ids:
-            yield f"simulation.untagged_nodes[{i}]", f"unknown node {node!r}"
+            yield f"simulation.tag_codes.{node}", f"unknown node {node!r}"
+        try:
+            decode_code(code)
+        except ValueError as exc:
+            yield f"simulation.tag_codes.{node}", str(exc)
+    for i, node in enumerate(cfg.simulation.missing_tags):
+        if node not in node_ids:
+            yield f"simulation.missing_tags[{i}]", f"unknown node {node!r}"

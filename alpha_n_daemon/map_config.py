@@ -25,6 +25,8 @@ class NodeConfig(StrictModel):
     row: int = Field(ge=0)
     col: int = Field(ge=0)
     kind: str = "room"  # "room" | "junction": rooms take deliveries, junctions only route
+    #: an RFID tag lies on the floor at this node (the robot expects and verifies it)
+    tag: bool = True
 
     @field_validator("id")
     @classmethod

@@ -22,6 +22,9 @@ class MissionResult:
     collisions: int | None = None  # known only in simulation
     tags_missed: list[str] = field(default_factory=list)
     blocked_s: float = 0.0  # time spent stopped for obstacles
+    relocations: int = 0  # relocation scans run (a tag was missed)
+    replans: list[list[str]] = field(default_factory=list)  # routes planned after the first
+    code_mismatches: list[str] = field(default_factory=list)  # tags whose Table 1 code is off
 
 
 def write_report(path: str | Path, results: list[MissionResult], extra: dict | None = None) -> None:

@@ -96,8 +96,10 @@ def test_estimator_reset_and_time_checks() -> None:
     est.update(0, 0.0)
     est.update(10, 0.05)
     assert est.rpm != 0.0
-    with pytest.raises(ValueError, match="backwards"):
-        est.update(12, 0.01)
+    before = est.rpm
+    assert est.update(999, 0.01) == before  # a timestamp from the past is ignored
+    assert est.update(999, 0.05) == before
+    assert est.update(12, 0.07) == pytest.approx(12 / 0.07 * 60 / CPR)  # 999 never counted
     est.reset()
     assert est.rpm == 0.0
     assert est.update(1000, 5.0) == 0.0  # first sample after reset: no speed yet

@@ -63,13 +63,16 @@ class RpmEstimator:
         self._rpm = 0.0
 
     def update(self, counts: int, t: float, edge_interval_s: float | None = None) -> float:
-        """Add the sample (`counts` at time `t`, seconds) and return the signed RPM estimate."""
+        """Add the sample (`counts` at time `t`, seconds) and return the signed RPM estimate.
+
+        A sample whose `t` is not after the previous one is ignored (the last estimate is
+        returned)."""
         if self._samples:
             last_t, last_counts = self._samples[-1]
-            if t < last_t:
-                raise ValueError(f"RpmEstimator: time went backwards ({t} < {last_t})")
-            if t == last_t:
-                return self._rpm  # no time passed: nothing new to say
+            if t <= last_t:
+                # No time passed (or a sample timestamp jittered back): nothing new to say.
+                # Ignored rather than raised, so timestamp jitter cannot stop a speed loop.
+                return self._rpm
             if counts != last_counts:
                 self._direction = 1 if counts > last_counts else -1
                 self._last_change_t = t

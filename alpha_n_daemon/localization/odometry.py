@@ -77,3 +77,8 @@ class Odometry:
 
     def set_heading(self, theta: float) -> None:
         self._theta = theta
+
+    def reset(self, x: float, y: float) -> None:
+        """Re-seat the position (heading and the encoder baseline are kept: no motion lost)."""
+        self._x, self._y = x, y
+        self._history = deque([self.pose])

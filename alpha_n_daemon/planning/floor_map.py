@@ -26,6 +26,7 @@ class MapNode:
     row: int
     col: int
     kind: str
+    tagged: bool = True
 
 
 @dataclass(frozen=True, slots=True)
@@ -65,7 +66,7 @@ class FloorMap:
     @classmethod
     def from_config(cls, cfg: MapConfig) -> "FloorMap":
         """Build from a validated map section (config.check_map has passed)."""
-        nodes = [MapNode(n.id, i, n.row, n.col, n.kind) for i, n in enumerate(cfg.nodes)]
+        nodes = [MapNode(n.id, i, n.row, n.col, n.kind, n.tag) for i, n in enumerate(cfg.nodes)]
         by_id = {n.id: n for n in nodes}
         arcs: list[Corridor] = []
         for edge in cfg.edges:

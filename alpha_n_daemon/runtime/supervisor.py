@@ -139,7 +139,7 @@ class Daemon:
         world = devices.world
         self.executor = PathExecutor(cfg, self.map, self.bus, lambda: localizer.distance_m,
                                      (lambda: world.collisions) if world is not None else None,
-                                     self.context)
+                                     self.context, localizer.relocate_to)
         return [
             ("motor", self.speed_loop.run, True),
             ("localization", localizer.run, True),

@@ -19,13 +19,15 @@ import structlog
 
 from alpha_n_daemon.config import AlphaNConfig, MissionConfig
 from alpha_n_daemon.driving.follower import Segment, follow_command, turn_command, wrap
+from alpha_n_daemon.driving.relocation import SpiralScan
 from alpha_n_daemon.messages import ObstacleReport, PathState, Pose, WheelCommand
 from alpha_n_daemon.mission_report import MissionResult
 from alpha_n_daemon.navigation.kinematics import wheel_rpm_from_twist
 from alpha_n_daemon.perception.path_assessment import forward_and_lateral
 from alpha_n_daemon.planning import FloorMap, GridMove, RoutePlanner, Turn, grid_moves
-from alpha_n_daemon.planning.grid_count import HEADING_RAD
+from alpha_n_daemon.planning.grid_count import HEADING_RAD, HEADINGS
 from alpha_n_daemon.planning.planner import PlanningError
+from alpha_n_daemon.rfid.table1 import code_for_route_position
 from alpha_n_daemon.runtime.bus import Bus, NodeObservation
 
 log = structlog.get_logger("executor")
@@ -38,6 +40,18 @@ class MissionFailed(Exception):
     pass
 
 
+class TagMissed(Exception):
+    """The expected tag of `node` was not read: the robot no longer knows where it is."""
+
+    def __init__(self, node: str):
+        super().__init__(node)
+        self.node = node
+
+
+def nearest_heading(theta: float) -> str:
+    return min(HEADINGS, key=lambda h: abs(wrap(HEADING_RAD[h] - theta)))
+
+
 @dataclass
 class MissionContext:
     """What the log processor stamps on every line while a mission runs."""
@@ -48,8 +62,9 @@ class MissionContext:
 class PathExecutor:
     def __init__(self, cfg: AlphaNConfig, floor_map: FloorMap, bus: Bus,
                  distance_m: Callable[[], float], collisions: Callable[[], int] | None,
-                 context: MissionContext):
+                 context: MissionContext, relocate_to: Callable[[str], None]):
         self.cfg = cfg
+        self.relocate_to = relocate_to  # re-seats the pose on a node found by a scan
         self.map = floor_map
         self.planner = RoutePlanner(floor_map)
         self.bus = bus
@@ -62,6 +77,7 @@ class PathExecutor:
         self._pending: dict[str, float] = {}  # node -> odometry distance at which it is missed
         self._deadline = math.inf
         self._blocked_since: float | None = None
+        self._mission_route: tuple[str, ...] = ()  # the forward route: Table 1 positions
 
     # ------------------------------------------------------------------ missions
 
@@ -83,17 +99,13 @@ class PathExecutor:
         log.info("mission_started", source=mission.source, destination=mission.destination,
                  wait_s=mission.wait_s)
         try:
-            route = self._plan(mission.source, mission.destination)
-            result.route = list(route)
-            self._pending[mission.source] = math.inf  # the robot starts on the source's tag
-            await self._await_tag(mission.source)
-            heading = await self._drive_route(route, mission.start_heading)
+            await self._start_on(mission.source)
+            heading = await self._go(mission.source, mission.destination,
+                                     mission.start_heading, result.route)
             log.info("delivered", node=mission.destination, waiting_s=mission.wait_s)
             await self._hold(mission.wait_s)
             if mission.return_to_source:
-                back = self._plan(mission.destination, mission.source)
-                result.return_route = list(back)
-                await self._drive_route(back, heading)
+                await self._go(mission.destination, mission.source, heading, result.return_route)
             result.status = "completed"
         except MissionFailed as exc:
             result.status, result.failure = "failed", str(exc)
@@ -111,6 +123,7 @@ class PathExecutor:
             if start_collisions is not None and self.collisions:
                 result.collisions = self.collisions() - start_collisions
             self._pending.clear()
+            self._mission_route = ()
         if result.status == "completed":
             log.info("mission_completed", visited=result.visited, sim_time_s=result.sim_time_s,
                      distance_m=result.distance_m, tags_missed=result.tags_missed)
@@ -127,6 +140,42 @@ class PathExecutor:
 
     # ------------------------------------------------------------------ driving
 
+    async def _start_on(self, source: str) -> None:
+        """The robot starts on the source's tag: verify it (relocate if it cannot be read)."""
+        if not self.map.node(source).tagged:
+            return
+        self._pending[source] = math.inf
+        try:
+            await self._await_tag(source)
+        except TagMissed as miss:
+            found = await self._relocate(miss.node)
+            if found != source:
+                raise MissionFailed(
+                    f"not at the source: the relocation scan found node {found!r}, "
+                    f"not {source!r}") from None
+
+    async def _go(self, start: str, goal: str, heading: str | None,
+                  planned: list[str]) -> str | None:
+        """Drive from `start` to `goal`; a missed tag means relocate, then re-plan from the
+        node found. `planned` receives the first plan (the report's route)."""
+        current = start
+        while True:
+            route = self._plan(current, goal)
+            if not planned:
+                planned.extend(route)
+                if not self._mission_route:
+                    self._mission_route = route
+            else:
+                assert self._result is not None
+                self._result.replans.append(list(route))
+            try:
+                return await self._drive_route(route, heading)
+            except TagMissed as miss:
+                current = await self._relocate(miss.node)
+                heading = nearest_heading(self._pose().theta)
+                if current == goal:
+                    return heading
+
     async def _drive_route(self, route: tuple[str, ...], heading: str | None) -> str | None:
         moves = grid_moves(self.map, route, heading)
         for i, move in enumerate(moves):
@@ -134,15 +183,65 @@ class PathExecutor:
             target = HEADING_RAD[move.heading]
             if abs(wrap(target - self._pose().theta)) > math.radians(5) or move.turn != Turn.STRAIGHT:
                 await self._turn_to(target)
-            # expected from the start of the move: the reader may reach the tag a little
-            # before the axle reaches the node
-            self._pending[move.to_node] = math.inf
+            tagged = self.map.node(move.to_node).tagged
+            if tagged:
+                # expected from the start of the move: the reader may reach the tag a
+                # little before the axle reaches the node
+                self._pending[move.to_node] = math.inf
             await self._follow(move, stop_at_end=nxt is None or nxt.turn != Turn.STRAIGHT)
             if move.to_node in self._pending:  # not read yet: missed once we are well past it
                 self._pending[move.to_node] = self.distance_m() + self.cfg.rfid.miss_distance_m
             heading = move.heading
-        await self._await_tag(route[-1])
+        if self.map.node(route[-1]).tagged:
+            await self._await_tag(route[-1])
         return heading
+
+    async def _relocate(self, missed: str) -> str:
+        """The paper's relocation: scan at >= 200 RPM until any known tag is read, for at
+        most `relocation_timeout_s`; the pose is then re-seated on that node."""
+        loop = asyncio.get_running_loop()
+        rfid, robot = self.cfg.rfid, self.cfg.robot
+        self._pending.clear()
+        self._command(0.0, 0.0)
+        if self._result is not None:
+            self._result.relocations += 1
+        scan = SpiralScan(rfid.relocation_rpm, robot.wheel_diameter_m, robot.track_width_m,
+                          spacing_m=max(0.02, 1.5 * rfid.read_range_m),
+                          max_radius_m=max(0.1, self._free_half_width()))
+        log.warning("relocation_started", missed=missed, scan_rpm=rfid.relocation_rpm,
+                    timeout_s=rfid.relocation_timeout_s)
+        started = loop.time()
+        await self._back_to(missed)  # the tag is most likely where odometry put the node
+        self.bus.node_observations.drain()  # only what the scan itself reads counts
+        while loop.time() - started < rfid.relocation_timeout_s:
+            await asyncio.sleep(self.period)
+            found = next((o.tag.node_id for o in self.bus.node_observations.drain()
+                          if o.tag.node_id in self.map), None)
+            if found is not None:
+                self._command(0.0, 0.0)
+                self.relocate_to(found)
+                if self._result is not None and (not self._result.visited
+                                                 or self._result.visited[-1] != found):
+                    self._result.visited.append(found)
+                log.info("relocated", node=found, scan_s=round(loop.time() - started, 2))
+                return found
+            self._command(*scan.wheel_rpm(loop.time() - started))
+        self._command(0.0, 0.0)
+        raise MissionFailed(f"lost: no tag read in a {rfid.relocation_timeout_s:g} s relocation "
+                            f"scan after missing the tag of {missed!r}")
+
+    async def _back_to(self, node_id: str) -> None:
+        pose = self._pose()
+        x, y = self.map.position_m(node_id)
+        if pose.distance_to(x, y) < 0.05:
+            return
+        segment = Segment(pose.x, pose.y, x, y)
+        await self._turn_to(segment.heading)
+        await self._follow_segment(segment, stop_at_end=True)
+
+    def _free_half_width(self) -> float:
+        widths = [c.width_m for c in self.map.corridors()]
+        return min(widths) / 2 - self.cfg.robot.radius_m if widths else 0.3
 
     async def _turn_to(self, theta: float) -> None:
         while True:
@@ -156,7 +255,9 @@ class PathExecutor:
     async def _follow(self, move: GridMove, stop_at_end: bool) -> None:
         x0, y0 = self.map.position_m(move.from_node)
         x1, y1 = self.map.position_m(move.to_node)
-        segment = Segment(x0, y0, x1, y1)
+        await self._follow_segment(Segment(x0, y0, x1, y1), stop_at_end)
+
+    async def _follow_segment(self, segment: Segment, stop_at_end: bool) -> None:
         robot = self.cfg.robot
         while True:
             pose = await self._tick()
@@ -232,6 +333,7 @@ class PathExecutor:
             self._command(0.0, 0.0)
         if self._pending.pop(node_id, None) is not None:
             self._missed(node_id)
+            raise TagMissed(node_id)
 
     def _observe(self, obs: NodeObservation) -> None:
         result = self._result
@@ -243,16 +345,28 @@ class PathExecutor:
         if node in self._pending:
             del self._pending[node]
             result.visited.append(node)
+            self._check_code(obs)
             log.info("node_verified", node=node, recalibrated=obs.recalibrated,
                      correction_m=None if math.isnan(obs.correction_m) else round(obs.correction_m, 3))
         else:
             log.warning("unexpected_tag", node=node, expected=sorted(self._pending))
 
+    def _check_code(self, obs: NodeObservation) -> None:
+        """A tag that carries a Table 1 code must carry the one its node has on this mission."""
+        route = self._mission_route
+        if obs.tag.code is None or obs.tag.node_id not in route:
+            return
+        expected = code_for_route_position(route.index(obs.tag.node_id), len(route))
+        if obs.tag.code != expected:
+            assert self._result is not None
+            self._result.code_mismatches.append(obs.tag.node_id)
+            log.warning("tag_code_mismatch", node=obs.tag.node_id, code=obs.tag.code,
+                        expected=expected, detail="the node id is trusted; re-provision the tag")
+
     def _missed(self, node_id: str) -> None:
         if self._result is not None:
             self._result.tags_missed.append(node_id)
-        log.warning("tag_missed", node=node_id,
-                    detail="no tag read at this node: position from odometry only")
+        log.warning("tag_missed", node=node_id, detail="its tag was not read: relocating")
 
     # ------------------------------------------------------------------ plumbing
 
@@ -265,6 +379,7 @@ class PathExecutor:
             if travelled > limit:
                 del self._pending[node]
                 self._missed(node)
+                raise TagMissed(node)
         now = asyncio.get_running_loop().time()
         if now > self._deadline:
             raise MissionFailed(

@@ -59,11 +59,15 @@ class Localizer:
             log.warning("recalibration_refused", node=tag.node_id, reason=result.reason)
         return NodeObservation(tag, result.applied, result.correction_m, result.reason)
 
-    def reset_to(self, pose: Pose) -> None:
-        """Start over at a known pose (a relocation found its tag)."""
-        self.odometry = Odometry(pose, self.odometry.metres_per_count,
-                                 self.odometry.track_width_m)
-        self.bus.pose.publish(pose)
+    def relocate_to(self, node_id: str) -> None:
+        """A relocation scan read `node_id`'s tag: the antenna is over it now (the scan
+        stops on the read), whatever odometry believed."""
+        theta = self.odometry.pose.theta
+        x, y = self.map.position_m(node_id)
+        offset = self.rfid.reader_offset_m
+        self.odometry.reset(x - offset * math.cos(theta), y - offset * math.sin(theta))
+        self.bus.pose.publish(self.odometry.pose)
+        log.info("pose_reset", node=node_id)
 
     @property
     def distance_m(self) -> float:

@@ -32,6 +32,10 @@ def merged(base: dict[str, Any], *overrides: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
+def config_raw(*overrides: dict[str, Any]) -> dict[str, Any]:
+    return merged(shipped_raw(), *overrides)
+
+
 def config(*overrides: dict[str, Any], base: dict[str, Any] | None = None) -> AlphaNConfig:
     return validate_config(merged(shipped_raw() if base is None else base, *overrides))
 

@@ -6,7 +6,8 @@ import json
 
 import pytest
 
-from tests.sim.harness import RELIABLE_SIM, config, grid_map, make_daemon
+from alpha_n_daemon.config import validate_config
+from tests.sim.harness import RELIABLE_SIM, config, config_raw, grid_map, make_daemon
 
 
 async def test_shipped_mission_delivers_and_returns(tmp_path):
@@ -65,13 +66,16 @@ async def test_one_way_corridors_and_several_missions():
     assert second.visited == ["A", "B", "C"] and second.status == "completed"
 
 
-async def test_missed_tags_are_logged_and_the_mission_goes_on():
-    cfg = config({"simulation": {"wheel_slip": 0.0, "untagged_nodes": ["E"]}})
-    daemon = make_daemon(cfg)
+async def test_nodes_without_a_tag_are_driven_by_odometry_alone():
+    raw = config_raw(RELIABLE_SIM)
+    for node in raw["map"]["nodes"]:
+        if node["id"] == "E":
+            node["tag"] = False
+    daemon = make_daemon(validate_config(raw))
     assert await daemon.run() == 0
     (m,) = daemon.executor.results
-    assert m.status == "completed"
-    assert m.tags_missed == ["E", "E"] and "E" not in m.visited
+    assert m.status == "completed" and m.relocations == 0
+    assert m.visited == ["A", "D", "F", "D", "A"] and m.tags_missed == []
 
 
 def test_same_seed_same_run():

@@ -86,13 +86,14 @@ class SimWorld:
         self.t = self.clock()
         self.rng = np.random.default_rng(self.cfg.simulation.seed)
         sim = self.cfg.simulation
-        untagged = set(sim.untagged_nodes)
+        untagged = set(sim.missing_tags)
         for node in self.floor_map.nodes:
-            if node.id in untagged:
+            if node.id in untagged or not node.tagged:
                 continue
             x, y = self.floor_map.position_m(node.id)
             uid = (0xA0000000 + node.index * 7919).to_bytes(4, "big")
-            self.tags.append(SimTag(node.id, x, y, uid, encode_payload(node.id)))
+            self.tags.append(SimTag(node.id, x, y, uid,
+                                    encode_payload(node.id, sim.tag_codes.get(node.id))))
         cell = self.floor_map.cell_size_m
         for ob in sim.obstacles:
             self.obstacles.append(SimObstacleState(
