@@ -7,7 +7,7 @@ import sys
 from collections.abc import Sequence
 
 from alpha_n_daemon import __version__, exit_codes
-from alpha_n_daemon.commands import CommandError, bench, check_config, plan, run
+from alpha_n_daemon.commands import CommandError, bench, check_config, motors, plan, run
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -16,7 +16,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version=f"alpha-n {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for module in (run, check_config, plan, bench):
+    for module in (run, check_config, plan, motors, bench):
         module.register(sub)
     return parser
 

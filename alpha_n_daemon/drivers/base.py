@@ -40,13 +40,16 @@ class EncoderReading:
     `*_counts` grow when the wheel turns forward. One wheel revolution is
     `MotorDriver.counts_per_wheel_rev` counts. `*_edge_interval_s` is the time between the
     wheel's last two counted edges (None when unknown or stale); the speed loop uses it to
-    estimate low speeds where few counts fall into one window.
+    estimate low speeds where few counts fall into one window. `age_s` is how old the counts
+    were when returned (a motor board's telemetry arrives late): the speed loop timestamps
+    them `now - age_s` on its own clock.
     """
 
     left_counts: int
     right_counts: int
     left_edge_interval_s: float | None = None
     right_edge_interval_s: float | None = None
+    age_s: float = 0.0
 
 
 class MotorDriver(ABC):

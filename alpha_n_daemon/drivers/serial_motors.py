@@ -350,6 +350,7 @@ class SerialMotorDriver(MotorDriver):
             right_counts=right,
             left_edge_interval_s=tel.left_interval_us / 1e6 if tel.left_interval_us else None,
             right_edge_interval_s=tel.right_interval_us / 1e6 if tel.right_interval_us else None,
+            age_s=self.sample_age_s,
         )
 
     def stop(self) -> None:

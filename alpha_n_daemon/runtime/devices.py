@@ -76,17 +76,32 @@ def _build_sim(cfg: AlphaNConfig, floor_map: FloorMap, loop: asyncio.AbstractEve
     )
 
 
+def build_motor_driver(cfg: AlphaNConfig) -> MotorDriver:
+    """The hardware motor driver `[motors] driver` names (imports its modules only now)."""
+    if cfg.motors.driver == "gpio":
+        from alpha_n_daemon.drivers.gpio_motors import GpioMotorDriver
+
+        return GpioMotorDriver.from_config(cfg.motors)
+    if cfg.motors.driver == "serial":
+        from alpha_n_daemon.drivers.serial_motors import SerialMotorDriver
+
+        return SerialMotorDriver.from_config(cfg.motors)
+    raise DeviceSetupError('motors.driver = "sim" needs runtime.backend = "sim"')
+
+
 def _build_robot(cfg: AlphaNConfig) -> Devices:
-    missing = []
+    problems = []
     if cfg.motors.driver == "sim":
-        missing.append('motors.driver must name a hardware driver ("gpio" or "serial")')
+        problems.append('motors.driver must name a hardware driver ("gpio" or "serial")')
     if cfg.rfid.driver == "sim":
-        missing.append('rfid.driver must be "mfrc522"')
-    if missing:
-        raise DeviceSetupError("runtime.backend = \"robot\": " + "; ".join(missing))
+        problems.append('rfid.driver must be "mfrc522"')
+    if problems:
+        raise DeviceSetupError('runtime.backend = "robot": ' + "; ".join(problems))
+    # The camera and the detector come with the object detection module.
     raise DeviceSetupError(
-        "runtime.backend = \"robot\" needs the hardware drivers, which are not wired into the "
-        "daemon yet (motors, RFID and camera issues); use backend = \"sim\"")
+        'runtime.backend = "robot" needs the camera and detector drivers, which are not '
+        'wired into the daemon yet; use backend = "sim" (motors and RFID can be checked on '
+        'the bench with `alpha-n motors spin` and `alpha-n tag read`)')
 
 
 def metres_per_count(cfg: AlphaNConfig, counts_per_rev: float) -> float:

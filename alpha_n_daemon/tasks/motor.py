@@ -71,7 +71,9 @@ class SpeedLoop:
         reading = await self.worker.call(self.driver.read_encoders)
         counts = (reading.left_counts, reading.right_counts)
         intervals = (reading.left_edge_interval_s, reading.right_edge_interval_s)
-        rpm = [est.update(c, now, iv) for est, c, iv in zip(self.estimators, counts, intervals)]
+        sampled = now - reading.age_s  # when the counts were taken, on the loop's clock
+        rpm = [est.update(c, sampled, iv)
+               for est, c, iv in zip(self.estimators, counts, intervals)]
 
         cmd = self.bus.wheel_commands.value
         fresh = cmd is not None and now - cmd.issued_at <= self.cfg.speed_loop.command_timeout_s
