@@ -7,7 +7,9 @@ import sys
 from collections.abc import Sequence
 
 from alpha_n_daemon import __version__, exit_codes
-from alpha_n_daemon.commands import CommandError, bench, check_config, motors, plan, run
+from alpha_n_daemon.runtime.logging import configure_logging
+from alpha_n_daemon.tasks.executor import MissionContext
+from alpha_n_daemon.commands import CommandError, bench, check_config, motors, plan, run, tag
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -16,13 +18,16 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version=f"alpha-n {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for module in (run, check_config, plan, motors, bench):
+    for module in (run, check_config, plan, motors, tag, bench):
         module.register(sub)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    # Tools print their results on stdout; their log lines go to stderr (`run` re-configures
+    # logging for the daemon's own output).
+    configure_logging("console", MissionContext(), "warning", stream=sys.stderr)
     try:
         return int(args.handler(args) or 0)
     except CommandError as exc:

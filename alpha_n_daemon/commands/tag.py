@@ -1,0 +1,357 @@
+"""`alpha-n tag read|write`: provision and check the floor's RFID tags with the robot's reader.
+
+Both commands open the MFRC522 named by `[rfid]` (driver = "mfrc522"), wait up to `--timeout`
+seconds for a tag, and leave with one of the codes in alpha_n_daemon/exit_codes.py:
+
+    0  done                          3  no (single) tag within the timeout
+    2  config or argument error      4  a tag answered but holds no Alpha-N payload
+    1  the reader failed otherwise   5  no reader answers on the SPI bus
+
+`write` encodes the payload (node id + optional Table 1 code) before it touches the radio, so
+an argument error never costs a wait; it then writes the data block and reads it back through
+`poll()`, the same path the robot's RFID task reads tags with, so a tag that passes here is
+one the robot can read. Transient radio errors (a tag sliding in, two tags, CRC, NAK) are
+retried until the timeout; the exit-3 message then names the last one (as "earlier" when
+the field went quiet after it). `write` refuses only a tag whose data block our key cannot
+read; any readable block (blank, foreign data, an older payload) is overwritten.
+
+Where the hardware comes from is the module-level `hardware` (`ReaderHardware`): the real
+spidev / RPi.GPIO modules and wall-clock time by default; tests replace it with the
+emulator's fake modules and virtual clock so the whole command path runs against them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import sys
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from typing import Any, TypeVar
+
+import structlog
+
+from alpha_n_daemon import exit_codes
+from alpha_n_daemon.commands import CommandError, add_config_argument, load_config_or_exit
+from alpha_n_daemon.config import AlphaNConfig
+from alpha_n_daemon.drivers.base import (
+    DeviceMissingError,
+    DriverError,
+    TagRead,
+    TransientDriverError,
+)
+from alpha_n_daemon.drivers.mfrc522 import Mfrc522Reader, RfidCollisionError
+from alpha_n_daemon.rfid.payload import (
+    NotAlphaNTagError,
+    TagPayload,
+    decode_payload,
+    encode_payload,
+)
+from alpha_n_daemon.rfid.table1 import decode_code
+
+__all__ = ["DEFAULT_TIMEOUT_S", "ReaderHardware", "TagReport", "hardware", "register"]
+
+DEFAULT_TIMEOUT_S = 30.0
+
+T = TypeVar("T")
+
+
+@dataclass(frozen=True)
+class ReaderHardware:
+    """What the reader is built from. `spi_module` / `gpio_module` stand in for `spidev` and
+    `RPi.GPIO` (None: import the real ones, on the Pi); `clock` and `sleep` pace the wait for
+    a tag and the driver's own waits (one clock, so virtual time stays consistent)."""
+
+    spi_module: Any = None
+    gpio_module: Any = None
+    clock: Callable[[], float] = time.monotonic
+    sleep: Callable[[float], None] = time.sleep
+
+
+#: Replaced by tests (monkeypatch) with the emulator's modules and virtual clock.
+hardware = ReaderHardware()
+
+
+@dataclass(frozen=True)
+class TagReport:
+    """What a command found on a tag: its payload, or why there is none (`error`)."""
+
+    uid: bytes
+    payload: TagPayload | None
+    error: str | None = None
+
+    def as_dict(self, known_nodes: frozenset[str]) -> dict[str, Any]:
+        payload = self.payload
+        result: dict[str, Any] = {
+            "uid": self.uid.hex().upper(),
+            "node": payload.node_id if payload else None,
+            "code": payload.code if payload else None,
+            "role": _role_name(payload),
+            "in_map": payload.node_id in known_nodes if payload else None,
+        }
+        if self.error is not None:
+            result["error"] = self.error
+        return result
+
+
+class _ReadBackError(TransientDriverError):
+    """The block written is not what a fresh read returns (tag left, or a bad block)."""
+
+
+# ----------------------------------------------------------------------------- parser
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    parser = sub.add_parser("tag", help="read or provision an RFID tag with the MFRC522 reader")
+    actions = parser.add_subparsers(dest="tag_action", required=True, metavar="ACTION")
+
+    read = actions.add_parser("read", help="read the Alpha-N payload of the tag in the field")
+    _add_common(read)
+    read.set_defaults(handler=run_read)
+
+    write = actions.add_parser("write", help="write a node id (and Table 1 code) to a tag")
+    _add_common(write)
+    write.add_argument("--node", required=True, metavar="ID",
+                       help="the map node the tag marks (1..8 of [A-Za-z0-9_-])")
+    write.add_argument("--code", default=None, metavar="XX-YY-ZZ",
+                       help="the Table 1 code, e.g. 00-01-11 (default: none, a tag that "
+                            "works for any mission)")
+    write.set_defaults(handler=run_write)
+
+
+def _add_common(parser: argparse.ArgumentParser) -> None:
+    add_config_argument(parser)
+    parser.add_argument("--timeout", type=_positive_seconds, default=DEFAULT_TIMEOUT_S,
+                        metavar="S",
+                        help=f"how long to wait for a tag (default {DEFAULT_TIMEOUT_S:g} s)")
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
+
+
+def _positive_seconds(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number of seconds") from None
+    if not 0 < value <= 3600:
+        raise argparse.ArgumentTypeError(f"{text} s is outside 0 < S <= 3600")
+    return value
+
+
+# ----------------------------------------------------------------------------- handlers
+
+
+def run_read(args: argparse.Namespace) -> int:
+    cfg = _mfrc522_config(args.config)
+    with _open_reader(cfg) as reader:
+        seen = _wait(reader.poll, cfg, args.timeout, doing="read")
+    return _finish(_report(seen, cfg.rfid.data_block), cfg, args, verb="read")
+
+
+def run_write(args: argparse.Namespace) -> int:
+    cfg = _mfrc522_config(args.config)
+    nodes = _node_ids(cfg)
+    if args.node not in nodes:
+        raise CommandError(
+            f"node {args.node!r} is not in the map of {args.config} "
+            f"(its nodes: {', '.join(sorted(nodes))})"
+        )
+    try:
+        block = encode_payload(args.node, args.code)
+    except ValueError as exc:
+        raise CommandError(str(exc)) from None
+    expected = decode_payload(block)  # the canonical form the read-back must decode to
+    data_block = cfg.rfid.data_block
+
+    def write_once(reader: Mfrc522Reader) -> TagRead | None:
+        seen = reader.poll()
+        if seen is None or seen.block is None:
+            return seen  # nothing there yet, or a foreign tag: do not write it
+        uid = reader.write_block(data_block, block, verify=False)
+        back = reader.poll()  # a fresh session on the robot's own read path
+        if back is None or back.uid != uid:
+            raise _ReadBackError(
+                f"tag {uid.hex().upper()} was written but did not answer its read-back"
+            )
+        if back.block != block:
+            got = back.block.hex() if back.block is not None else "nothing (not readable)"
+            raise _ReadBackError(
+                f"tag {uid.hex().upper()} block {data_block} reads back {got} after "
+                f"writing {block.hex()}"
+            )
+        return back
+
+    with _open_reader(cfg) as reader:
+        seen = _wait(lambda: write_once(reader), cfg, args.timeout, doing="write")
+    report = _report(seen, data_block)
+    if report.payload is not None and report.payload != expected:
+        raise CommandError(  # cannot happen unless the codec is not its own inverse
+            f"tag {seen.uid.hex().upper()} decodes to {report.payload} after writing "
+            f"{expected}", exit_codes.FAULT,
+        )
+    return _finish(report, cfg, args, verb="wrote")
+
+
+# ----------------------------------------------------------------------------- pieces
+
+
+def _mfrc522_config(path: str) -> AlphaNConfig:
+    cfg = load_config_or_exit(path)
+    if cfg.rfid.driver != "mfrc522":
+        raise CommandError(
+            f"{path}: [rfid] driver is {cfg.rfid.driver!r}; `alpha-n tag` talks to the real "
+            'reader and needs driver = "mfrc522" (with spi_bus, spi_device, reset_pin)'
+        )
+    return cfg
+
+
+def _node_ids(cfg: AlphaNConfig) -> frozenset[str]:
+    return frozenset(node.id for node in cfg.map.nodes)
+
+
+@contextlib.contextmanager
+def _open_reader(cfg: AlphaNConfig) -> Iterator[Mfrc522Reader]:
+    """The configured reader, closed (antenna off, SPI released) however the command ends.
+    DeviceMissingError anywhere inside -> exit 5; other driver faults -> exit 1."""
+    rfid = cfg.rfid
+    where = f"/dev/spidev{rfid.spi_bus}.{rfid.spi_device}"
+    with _driver_logs_to_stderr():
+        try:
+            reader = Mfrc522Reader.from_config(
+                rfid, hardware.spi_module, hardware.gpio_module, sleep=hardware.sleep
+            )
+        except DeviceMissingError as exc:
+            raise CommandError(str(exc), exit_codes.NO_READER) from None
+        except DriverError as exc:  # it answers but misbehaves (e.g. a bad MOSI wire)
+            raise CommandError(f"the MFRC522 on {where} is not usable: {exc}",
+                               exit_codes.NO_READER) from None
+        try:
+            yield reader
+        except DeviceMissingError as exc:
+            raise CommandError(str(exc), exit_codes.NO_READER) from None
+        except DriverError as exc:
+            raise CommandError(f"the MFRC522 on {where} failed: {exc}", exit_codes.FAULT) from None
+        finally:
+            reader.close()
+
+
+@contextlib.contextmanager
+def _driver_logs_to_stderr() -> Iterator[None]:
+    """The driver logs through structlog, whose default prints to stdout: that would break
+    `--json`'s one object. Route warnings and worse (a clone chip, say) to stderr for the
+    command's duration and put the previous configuration back afterwards."""
+    previous = structlog.get_config()
+    structlog.configure(
+        processors=[structlog.processors.add_log_level,
+                    structlog.dev.ConsoleRenderer(colors=False)],
+        wrapper_class=structlog.make_filtering_bound_logger(30),  # logging.WARNING
+        logger_factory=structlog.PrintLoggerFactory(sys.stderr),
+        cache_logger_on_first_use=False,
+    )
+    try:
+        yield
+    finally:
+        structlog.configure(**previous)
+
+
+def _wait(attempt: Callable[[], T | None], cfg: AlphaNConfig, timeout_s: float, *,
+          doing: str) -> T:
+    """Call `attempt` every poll period until it returns something; transient radio errors
+    count as "not yet". At the deadline: exit 3, naming the last error (as still happening
+    when the last attempt hit it, as "earlier" when the field went quiet after it)."""
+    clock, sleep = hardware.clock, hardware.sleep
+    period = cfg.rfid.poll_period_s
+    deadline = clock() + timeout_s
+    last_error: TransientDriverError | None = None
+    still_failing = False
+    try:
+        while True:
+            try:
+                result = attempt()
+            except TransientDriverError as exc:
+                last_error, still_failing, result = exc, True, None
+            else:
+                still_failing = False
+            if result is not None:
+                return result
+            left = deadline - clock()
+            if left <= 0:
+                raise CommandError(
+                    _timeout_message(doing, timeout_s, last_error, still_failing),
+                    exit_codes.NO_TAG,
+                )
+            sleep(min(period, left))
+    except KeyboardInterrupt:
+        # cli.main maps a bare KeyboardInterrupt to 0; an interrupted command vouches for
+        # no tag, so it must not look like success to a provisioning script.
+        raise CommandError(f"interrupted before a tag was {_past(doing)}",
+                           exit_codes.NO_TAG) from None
+
+
+def _timeout_message(doing: str, timeout_s: float, error: TransientDriverError | None,
+                     still_failing: bool) -> str:
+    within = f"within {timeout_s:g} s"
+    if error is None:
+        return f"no tag answered the reader {within}"
+    collision = isinstance(error, RfidCollisionError)
+    if still_failing and collision:
+        return (f"no single tag to {doing} {within}: two tags in the field ({error}); hold "
+                "one tag at a time")
+    if still_failing:
+        return f"no tag could be {_past(doing)} {within}: {error}"
+    earlier = f"two tags in the field ({error})" if collision else str(error)
+    return f"no tag answered the reader {within} (earlier: {earlier})"
+
+
+def _past(doing: str) -> str:
+    return "written" if doing == "write" else "read"
+
+
+def _report(seen: TagRead, data_block: int) -> TagReport:
+    """Decode a read; a foreign or blank tag gets the reason it is not an Alpha-N tag."""
+    if seen.block is None:
+        return TagReport(seen.uid, None, (
+            f"data block {data_block} is not readable with the configured key A (a foreign "
+            f"tag: another key on sector {data_block // 4}, or not a MIFARE Classic 1K)"
+        ))
+    if not any(seen.block):
+        return TagReport(seen.uid, None, f"data block {data_block} is blank (all zeros): "
+                                         "provision it with `alpha-n tag write`")
+    try:
+        return TagReport(seen.uid, decode_payload(seen.block))
+    except NotAlphaNTagError as exc:
+        return TagReport(seen.uid, None, f"data block {data_block} holds no Alpha-N "
+                                         f"payload: {exc}")
+
+
+def _finish(report: TagReport, cfg: AlphaNConfig, args: argparse.Namespace, *, verb: str) -> int:
+    """Print the outcome: the JSON object on stdout with --json, otherwise one line; the
+    reason a tag is not an Alpha-N tag always goes to stderr as `error: ...` too."""
+    nodes = _node_ids(cfg)
+    uid = report.uid.hex().upper()
+    if args.json:
+        print(json.dumps(report.as_dict(nodes)))
+    if report.payload is None:
+        untouched = "; nothing was written" if verb == "wrote" else ""
+        print(f"error: tag {uid}: {report.error}{untouched}", file=sys.stderr)
+        return exit_codes.NOT_ALPHA_N_TAG
+    if not args.json:
+        payload = report.payload
+        code = f"code {payload.code} ({_role_name(payload)})" if payload.code else "no code"
+        if verb == "wrote":
+            text = f"wrote node {payload.node_id}, {code} to block {cfg.rfid.data_block}; " \
+                   "read back OK"
+        else:
+            text = f"node {payload.node_id}, {code}"
+        if payload.node_id not in nodes:
+            text += f" (warning: node {payload.node_id!r} is not in this config's map)"
+        print(f"tag {uid}: {text}")
+    return exit_codes.OK
+
+
+def _role_name(payload: TagPayload | None) -> str | None:
+    """The Table 1 role of the payload's code (e.g. "source"); None without a code."""
+    if payload is None or payload.code is None:
+        return None
+    return decode_code(payload.code).value
