@@ -14,7 +14,6 @@ import time
 from collections.abc import Callable
 
 import pytest
-import structlog
 
 from alpha_n_daemon import exit_codes
 from alpha_n_daemon.cli import main
@@ -158,12 +157,10 @@ def test_tag_for_a_node_outside_the_map_still_reads(monkeypatch, config, capsys)
 def test_json_stdout_stays_one_object_when_the_driver_warns(monkeypatch, config, capsys) -> None:
     card = MifareClassicCard(UID, blocks={4: encode_payload("A")})
     use(monkeypatch, make_rig(card, version=0x88))  # a Fudan clone: the driver warns
-    before = structlog.get_config()["logger_factory"]
     assert tag_cli("read", "-c", config, "--json") == 0
     captured = capsys.readouterr()
     assert json.loads(captured.out)["node"] == "A"
     assert "rfid_reader_clone" in captured.err
-    assert structlog.get_config()["logger_factory"] is before  # logging put back
 
 
 # ----------------------------------------------------------------------------- exit 2

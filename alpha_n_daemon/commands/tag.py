@@ -31,7 +31,6 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import Any, TypeVar
 
-import structlog
 
 from alpha_n_daemon import exit_codes
 from alpha_n_daemon.commands import CommandError, add_config_argument, load_config_or_exit
@@ -216,43 +215,23 @@ def _open_reader(cfg: AlphaNConfig) -> Iterator[Mfrc522Reader]:
     DeviceMissingError anywhere inside -> exit 5; other driver faults -> exit 1."""
     rfid = cfg.rfid
     where = f"/dev/spidev{rfid.spi_bus}.{rfid.spi_device}"
-    with _driver_logs_to_stderr():
-        try:
-            reader = Mfrc522Reader.from_config(
-                rfid, hardware.spi_module, hardware.gpio_module, sleep=hardware.sleep
-            )
-        except DeviceMissingError as exc:
-            raise CommandError(str(exc), exit_codes.NO_READER) from None
-        except DriverError as exc:  # it answers but misbehaves (e.g. a bad MOSI wire)
-            raise CommandError(f"the MFRC522 on {where} is not usable: {exc}",
-                               exit_codes.NO_READER) from None
-        try:
-            yield reader
-        except DeviceMissingError as exc:
-            raise CommandError(str(exc), exit_codes.NO_READER) from None
-        except DriverError as exc:
-            raise CommandError(f"the MFRC522 on {where} failed: {exc}", exit_codes.FAULT) from None
-        finally:
-            reader.close()
-
-
-@contextlib.contextmanager
-def _driver_logs_to_stderr() -> Iterator[None]:
-    """The driver logs through structlog, whose default prints to stdout: that would break
-    `--json`'s one object. Route warnings and worse (a clone chip, say) to stderr for the
-    command's duration and put the previous configuration back afterwards."""
-    previous = structlog.get_config()
-    structlog.configure(
-        processors=[structlog.processors.add_log_level,
-                    structlog.dev.ConsoleRenderer(colors=False)],
-        wrapper_class=structlog.make_filtering_bound_logger(30),  # logging.WARNING
-        logger_factory=structlog.PrintLoggerFactory(sys.stderr),
-        cache_logger_on_first_use=False,
-    )
     try:
-        yield
+        reader = Mfrc522Reader.from_config(
+            rfid, hardware.spi_module, hardware.gpio_module, sleep=hardware.sleep
+        )
+    except DeviceMissingError as exc:
+        raise CommandError(str(exc), exit_codes.NO_READER) from None
+    except DriverError as exc:  # it answers but misbehaves (e.g. a bad MOSI wire)
+        raise CommandError(f"the MFRC522 on {where} is not usable: {exc}",
+                           exit_codes.NO_READER) from None
+    try:
+        yield reader
+    except DeviceMissingError as exc:
+        raise CommandError(str(exc), exit_codes.NO_READER) from None
+    except DriverError as exc:
+        raise CommandError(f"the MFRC522 on {where} failed: {exc}", exit_codes.FAULT) from None
     finally:
-        structlog.configure(**previous)
+        reader.close()
 
 
 def _wait(attempt: Callable[[], T | None], cfg: AlphaNConfig, timeout_s: float, *,

@@ -11,7 +11,7 @@ from alpha_n_daemon.config import AlphaNConfig
 from alpha_n_daemon.drivers.base import Camera, MotorDriver, RfidReader
 from alpha_n_daemon.planning import FloorMap, RoutePlanner, grid_moves
 from alpha_n_daemon.planning.grid_count import HEADING_RAD
-from alpha_n_daemon.runtime.workers import DeviceWorker, InlineWorker, ThreadWorker
+from alpha_n_daemon.runtime.workers import DeviceWorker, InlineWorker
 from alpha_n_daemon.tasks.camera import ObstacleDetector
 
 
