@@ -21,6 +21,8 @@ from typing import Literal
 from pydantic import Field, ValidationError, field_validator, model_validator
 
 from alpha_n_daemon.config_base import StrictModel
+from alpha_n_daemon.detection.camera_model import CameraConfig
+from alpha_n_daemon.detection.config import DetectorConfig
 from alpha_n_daemon.map_config import MapConfig, check_map
 from alpha_n_daemon.motors.config import MotorsConfig
 from alpha_n_daemon.rfid.config import RfidConfig
@@ -128,6 +130,8 @@ class AlphaNConfig(StrictModel):
     simulation: SimulationConfig = SimulationConfig()
     motors: MotorsConfig = MotorsConfig()
     rfid: RfidConfig = RfidConfig()
+    camera: CameraConfig = CameraConfig()
+    detector: DetectorConfig = DetectorConfig()
     missions: list[MissionConfig] = Field(default_factory=list)
 
     @field_validator("missions")

@@ -57,9 +57,13 @@ class Sample:
     def __post_init__(self) -> None:
         n = len(self.labels)
         if self.boxes.shape != (n, 4):
-            raise ValueError(f"Sample {self.image_id!r}: boxes shape {self.boxes.shape}, {n} labels")
+            raise ValueError(
+                f"Sample {self.image_id!r}: boxes shape {self.boxes.shape}, {n} labels"
+            )
         if self.difficult.shape != (n,):
-            raise ValueError(f"Sample {self.image_id!r}: difficult shape {self.difficult.shape}, {n} labels")
+            raise ValueError(
+                f"Sample {self.image_id!r}: difficult shape {self.difficult.shape}, {n} labels"
+            )
         if self.image is None and self.image_path is None:
             raise ValueError(f"Sample {self.image_id!r}: needs an image or an image_path")
 
@@ -205,7 +209,10 @@ def parse_voc_xml(
             raise DatasetError(f"{ow} ({name!r}): missing <bndbox>")
         xmin, ymin = _number(bb, "xmin", ow), _number(bb, "ymin", ow)
         xmax, ymax = _number(bb, "xmax", ow), _number(bb, "ymax", ow)
-        box = _check_box(xmin - 1.0, ymin - 1.0, xmax, ymax, width, height, box_tolerance_px, f"{ow} ({name!r})")
+        box = _check_box(
+            xmin - 1.0, ymin - 1.0, xmax, ymax, width, height, box_tolerance_px,
+            f"{ow} ({name!r})",
+        )
         diff_raw = _text(obj, "difficult", ow, required=False)
         if diff_raw not in (None, "0", "1"):
             raise DatasetError(f"{ow}: <difficult> must be 0 or 1, got {diff_raw!r}")
@@ -330,8 +337,10 @@ def write_voc_xml(
         obj = ET.SubElement(root, "object")
         ET.SubElement(obj, "name").text = label
         ET.SubElement(obj, "pose").text = "Unspecified"
-        ET.SubElement(obj, "truncated").text = "1" if truncated is not None and truncated[k] else "0"
-        ET.SubElement(obj, "difficult").text = "1" if difficult is not None and difficult[k] else "0"
+        trunc = truncated is not None and truncated[k]
+        diff = difficult is not None and difficult[k]
+        ET.SubElement(obj, "truncated").text = "1" if trunc else "0"
+        ET.SubElement(obj, "difficult").text = "1" if diff else "0"
         xmin = int(round(box[0])) + 1
         ymin = int(round(box[1])) + 1
         xmax = max(xmin, int(round(box[2])))
@@ -342,7 +351,8 @@ def write_voc_xml(
         if distances is not None and math.isfinite(distances[k]):
             ET.SubElement(obj, "distance_m").text = f"{float(distances[k]):.3f}"
     if path_blocked is not None:
-        ET.SubElement(ET.SubElement(root, "alpha_n"), "path_blocked").text = "1" if path_blocked else "0"
+        extra = ET.SubElement(root, "alpha_n")
+        ET.SubElement(extra, "path_blocked").text = "1" if path_blocked else "0"
     ET.indent(root)
     Path(path).parent.mkdir(parents=True, exist_ok=True)
     ET.ElementTree(root).write(path, encoding="utf-8", xml_declaration=False)
@@ -356,7 +366,8 @@ def _require(obj: Any, key: str, kind: type | tuple[type, ...], where: str) -> A
         raise DatasetError(f"{where}: missing '{key}'")
     value = obj[key]
     if not isinstance(value, kind) or isinstance(value, bool) and kind is not bool:
-        raise DatasetError(f"{where}: '{key}' must be {getattr(kind, '__name__', kind)}, got {value!r}")
+        kind_name = getattr(kind, "__name__", kind)
+        raise DatasetError(f"{where}: '{key}' must be {kind_name}, got {value!r}")
     return value
 
 
@@ -383,10 +394,14 @@ def load_coco(
     try:
         data = json.loads(path.read_text(encoding="utf-8"))
     except json.JSONDecodeError as e:
-        raise DatasetError(f"{path}: malformed JSON at line {e.lineno} column {e.colno}: {e.msg}") from None
+        raise DatasetError(
+            f"{path}: malformed JSON at line {e.lineno} column {e.colno}: {e.msg}"
+        ) from None
     where = str(path)
     if not isinstance(data, dict):
-        raise DatasetError(f"{where}: top level must be an object with images/annotations/categories")
+        raise DatasetError(
+            f"{where}: top level must be an object with images/annotations/categories"
+        )
     images = _require(data, "images", list, where)
     anns = _require(data, "annotations", list, where)
     cats = _require(data, "categories", list, where)
@@ -413,7 +428,8 @@ def load_coco(
             raise DatasetError(f"{iw}: image file {img_dir / fname} not found")
         info[iid] = (fname, w, h)
         order.append(iid)
-    per_image: dict[int, list[tuple[tuple[float, float, float, float], str, bool]]] = {i: [] for i in order}
+    Box = tuple[float, float, float, float]
+    per_image: dict[int, list[tuple[Box, str, bool]]] = {i: [] for i in order}
     for k, a in enumerate(anns):
         aw = f"{where} annotations[{k}]"
         iid = _require(a, "image_id", int, aw)
@@ -426,7 +442,8 @@ def load_coco(
         if crowd and not include_crowd:
             continue
         bbox = _require(a, "bbox", list, aw)
-        if len(bbox) != 4 or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in bbox):
+        numeric = all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in bbox)
+        if len(bbox) != 4 or not numeric:
             raise DatasetError(f"{aw}: bbox must be 4 numbers [x, y, width, height], got {bbox!r}")
         label = _map_label(cat_name[cid], classes, class_map, unknown, f"{aw} ({cat_name[cid]!r})")
         if label is None:

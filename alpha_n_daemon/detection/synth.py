@@ -24,9 +24,11 @@ import numpy as np
 
 from alpha_n_daemon.detection.camera_model import CameraModel, Pose2D
 from alpha_n_daemon.detection.datasets import Sample, write_voc_xml
-from alpha_n_daemon.detection.synth_render import RenderedFrame, distance_to, in_path, render_view
+from alpha_n_daemon.detection.synth_geometry import distance_to, in_path
+from alpha_n_daemon.detection.synth_render import RenderedFrame, render_view
 from alpha_n_daemon.detection.synth_scenes import random_scene, random_style
 from alpha_n_daemon.detection.synth_world import (
+    CORNER_CLASS,
     DOOR_CLASS,
     OBSTACLE_CLASSES,
     RENDERABLE_CLASSES,
@@ -37,6 +39,7 @@ from alpha_n_daemon.detection.synth_world import (
 )
 
 __all__ = [
+    "CORNER_CLASS",
     "DOOR_CLASS",
     "OBSTACLE_CLASSES",
     "RENDERABLE_CLASSES",
@@ -61,7 +64,8 @@ def _check_classes(classes: Sequence[str]) -> tuple[str, ...]:
     bad = [c for c in out if c not in RENDERABLE_CLASSES]
     if bad or not out:
         raise ValueError(
-            f"synthetic classes {bad or '(none)'} not renderable; choose from {', '.join(RENDERABLE_CLASSES)}"
+            f"synthetic classes {bad or '(none)'} not renderable; "
+            f"choose from {', '.join(RENDERABLE_CLASSES)}"
         )
     return out
 
@@ -101,7 +105,9 @@ class SyntheticDataset:
             p_empty=p_empty, p_in_path=p_in_path, max_obstacles=max_obstacles,
             path_half_width_m=path_half_width_m, path_length_m=path_length_m,
         )
-        self.render_kwargs = dict(render_kwargs, path_half_width_m=path_half_width_m, path_length_m=path_length_m)
+        self.render_kwargs = dict(
+            render_kwargs, path_half_width_m=path_half_width_m, path_length_m=path_length_m
+        )
 
     def __len__(self) -> int:
         return self.n
@@ -125,7 +131,7 @@ class SyntheticDataset:
         return Sample(
             boxes=f.boxes,
             labels=f.labels,
-            difficult=np.zeros(len(f), bool),
+            difficult=f.difficult,
             image=f.image,
             width=w,
             height=h,
@@ -165,7 +171,9 @@ def generate_dataset(
     `ImageSets/Main/<image_set>.txt`. Returns a summary (counts per class, fraction with
     the path blocked, fraction empty)."""
     if image_format not in ("jpg", "png"):
-        raise ValueError(f"generate_dataset: image_format must be 'jpg' or 'png', got {image_format!r}")
+        raise ValueError(
+            f"generate_dataset: image_format must be 'jpg' or 'png', got {image_format!r}"
+        )
     out = Path(out_dir)
     img_dir, ann_dir, set_dir = out / "JPEGImages", out / "Annotations", out / "ImageSets" / "Main"
     for d in (img_dir, ann_dir, set_dir):
@@ -182,8 +190,15 @@ def generate_dataset(
         if not cv2.imwrite(str(img_dir / name), f.image, params):
             raise OSError(f"generate_dataset: could not write {img_dir / name}")
         write_voc_xml(
-            ann_dir / f"{image_id}.xml", filename=name, width=f.image.shape[1], height=f.image.shape[0],
-            boxes=f.boxes, labels=f.labels, truncated=list(f.truncated), distances=list(f.distances),
+            ann_dir / f"{image_id}.xml",
+            filename=name,
+            width=f.image.shape[1],
+            height=f.image.shape[0],
+            boxes=f.boxes,
+            labels=f.labels,
+            difficult=list(f.difficult),
+            truncated=list(f.truncated),
+            distances=list(f.distances),
             path_blocked=f.path_blocked,
         )
         ids.append(image_id)
@@ -203,7 +218,9 @@ def generate_dataset(
     }
 
 
-def contact_sheet(frames: Sequence[RenderedFrame], columns: int = 3, draw_boxes: bool = True) -> np.ndarray:
+def contact_sheet(
+    frames: Sequence[RenderedFrame], columns: int = 3, draw_boxes: bool = True
+) -> np.ndarray:
     """Tile frames into one BGR image, boxes and labels drawn, for looking at the data."""
     if not frames:
         raise ValueError("contact_sheet: no frames")
@@ -215,8 +232,10 @@ def contact_sheet(frames: Sequence[RenderedFrame], columns: int = 3, draw_boxes:
         if draw_boxes:
             for b, lb, ip in zip(f.boxes, f.labels, f.in_path):
                 colour = (0, 0, 255) if ip else (0, 255, 0)
-                cv2.rectangle(img, (int(b[0]), int(b[1])), (int(math.ceil(b[2])) - 1, int(math.ceil(b[3])) - 1), colour, 1)
-                cv2.putText(img, lb, (int(b[0]) + 1, int(b[1]) + 9), cv2.FONT_HERSHEY_PLAIN, 0.7, colour, 1)
+                p1 = (int(b[0]), int(b[1]))
+                p2 = (int(math.ceil(b[2])) - 1, int(math.ceil(b[3])) - 1)
+                cv2.rectangle(img, p1, p2, colour, 1)
+                cv2.putText(img, lb, (p1[0] + 1, p1[1] + 9), cv2.FONT_HERSHEY_PLAIN, 0.7, colour, 1)
         r, c = divmod(k, columns)
         sheet[r * h : (r + 1) * h, c * w : (c + 1) * w] = img
     return sheet

@@ -13,7 +13,7 @@ centre of its footprint on the floor; `build_mesh` moves it into the world.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import lru_cache
 
 import numpy as np
@@ -25,7 +25,7 @@ Colour = tuple[float, float, float]
 
 @dataclass(frozen=True, eq=False)
 class Part:
-    """One closed convex-ish polyhedron in world coordinates (build-time form)."""
+    """One closed convex-ish polyhedron in the obstacle's frame (build-time form)."""
 
     vertices: np.ndarray  # (V, 3) float64
     faces: tuple[np.ndarray, ...]  # vertex indices of each planar convex polygon
@@ -52,6 +52,7 @@ class Mesh:
     body_faces: np.ndarray  # indices of faces of the solid (not decals)
     decals: dict[int, tuple[int, ...]]  # solid face -> decals drawn right after it
     part_centres: np.ndarray  # (P, 3)
+    part_body_vertices: tuple[np.ndarray, ...]  # per part: indices of its solid vertices
 
     @property
     def body_vertices(self) -> np.ndarray:
@@ -105,10 +106,11 @@ class _PartBuilder:
         pts = np.array([p[0] + s * e1 + t * e2 for s, t in corners])
         return self.add_decal(parent, pts, colour)
 
-    def build(self, yaw: float, x: float, y: float) -> Part:
+    def build(self) -> Part:
+        """The finished part: normals point away from the solid's centre."""
         v = np.concatenate(self.verts)
         body = np.array(self.body, bool)
-        centre_local = v[body].mean(0)
+        centre = v[body].mean(0)
         normals = np.zeros((len(self.faces), 3))
         points = np.zeros((len(self.faces), 3))
         for i, f in enumerate(self.faces):
@@ -117,24 +119,21 @@ class _PartBuilder:
             if self.parent[i] >= 0:
                 continue
             n = _newell_normal(fv)
-            if np.dot(n, points[i] - centre_local) < 0:
+            if np.dot(n, points[i] - centre) < 0:
                 n = -n
             normals[i] = n
         for i, p in enumerate(self.parent):
             if p >= 0:
                 normals[i] = normals[p]
-        c, s = math.cos(yaw), math.sin(yaw)
-        rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-        shift = np.array([x, y, 0.0])
         return Part(
-            vertices=v @ rot.T + shift,
+            vertices=v,
             faces=tuple(self.faces),
-            normals=normals @ rot.T,
-            points=points @ rot.T + shift,
+            normals=normals,
+            points=points,
             colours=np.asarray(self.colours, np.float32),
             parent=np.asarray(self.parent, np.int64),
             body_vertex=body,
-            centre=centre_local @ rot.T + shift,
+            centre=centre,
         )
 
 
@@ -142,9 +141,11 @@ def _newell_normal(pts: np.ndarray) -> np.ndarray:
     n = np.zeros(3)
     for i in range(len(pts)):
         a, b = pts[i], pts[(i + 1) % len(pts)]
-        n += np.array(
-            [(a[1] - b[1]) * (a[2] + b[2]), (a[2] - b[2]) * (a[0] + b[0]), (a[0] - b[0]) * (a[1] + b[1])]
-        )
+        n += np.array([
+            (a[1] - b[1]) * (a[2] + b[2]),
+            (a[2] - b[2]) * (a[0] + b[0]),
+            (a[0] - b[0]) * (a[1] + b[1]),
+        ])
     norm = np.linalg.norm(n)
     return n / norm if norm > 0 else np.array([0.0, 0.0, 1.0])
 
@@ -193,7 +194,10 @@ def _cuboid(
     return [b.add_face(q, cols[i]) for i, q in enumerate(quads)]
 
 
-def _ring(cx: float, cy: float, z: float, rx: float, ry: float, n: int, phase: float = 0.0) -> np.ndarray:
+def _ring(
+    cx: float, cy: float, z: float, rx: float, ry: float, n: int, phase: float = 0.0
+) -> np.ndarray:
+    """n points of an ellipse at height z (a loft ring)."""
     a = phase + np.arange(n) * (2 * math.pi / n)
     return np.column_stack([cx + rx * np.cos(a), cy + ry * np.sin(a), np.full(n, z)])
 
@@ -265,14 +269,16 @@ def _box(b: _PartBuilder, o: Obstacle, rng: np.random.Generator) -> None:
     tw = min(0.048, 0.3 * width)
     # Tape over the flap seam along the length, down both end faces.
     drop = min(0.07, 0.4 * height)
-    b.quad_decal(faces[TOP], 0, 1, 0.5 - tw / (2 * width), 0.5 + tw / (2 * width), tape)
+    s0, s1 = 0.5 - tw / (2 * width), 0.5 + tw / (2 * width)
+    b.quad_decal(faces[TOP], 0, 1, s0, s1, tape)
     for f in (PX, NX):
-        b.quad_decal(faces[f], 0.5 - tw / (2 * width), 0.5 + tw / (2 * width), 1 - drop / height, 1, tape)
+        b.quad_decal(faces[f], s0, s1, 1 - drop / height, 1, tape)
     if rng.random() < 0.4:  # second strip across
         tl = min(0.048, 0.3 * length)
-        b.quad_decal(faces[TOP], 0.5 - tl / (2 * length), 0.5 + tl / (2 * length), 0, 1, tape)
+        s0, s1 = 0.5 - tl / (2 * length), 0.5 + tl / (2 * length)
+        b.quad_decal(faces[TOP], s0, s1, 0, 1, tape)
         for f in (PY, NY):
-            b.quad_decal(faces[f], 0.5 - tl / (2 * length), 0.5 + tl / (2 * length), 1 - drop / height, 1, tape)
+            b.quad_decal(faces[f], s0, s1, 1 - drop / height, 1, tape)
     # A shipping label or printed marks on some side faces.
     for f in (PX, NX, PY, NY):
         r = rng.random()
@@ -302,8 +308,8 @@ def _chair(b_parts: list[_PartBuilder], o: Obstacle, rng: np.random.Generator) -
                     0.05, (25.0, 25.0, 25.0), yaw=a)
             b_parts.append(caster)
         col = _PartBuilder()
-        _loft(col, [_ring(0, 0, 0.085, 0.028, 0.028, 8), _ring(0, 0, seat_h - 0.07, 0.022, 0.022, 8)],
-              [_scale(frame, 1.2)], None, None)
+        rings = [_ring(0, 0, 0.085, 0.028, 0.028, 8), _ring(0, 0, seat_h - 0.07, 0.022, 0.022, 8)]
+        _loft(col, rings, [_scale(frame, 1.2)], None, None)
         b_parts.append(col)
         seat = _PartBuilder()
         _cuboid(seat, 0, 0, seat_h - 0.07, 0.8 * length, 0.85 * width, 0.07, seat_c)
@@ -336,7 +342,8 @@ def _chair(b_parts: list[_PartBuilder], o: Obstacle, rng: np.random.Generator) -
     b_parts.append(back)
     if rng.random() < 0.6:  # stretcher rail between the front legs
         rail = _PartBuilder()
-        _cuboid(rail, length / 2 - inset - leg / 2, 0, 0.15, leg * 0.7, width - 2 * inset, leg * 0.7, frame)
+        x = length / 2 - inset - leg / 2
+        _cuboid(rail, x, 0, 0.15, leg * 0.7, width - 2 * inset, leg * 0.7, frame)
         b_parts.append(rail)
 
 
@@ -349,7 +356,8 @@ def _table(b_parts: list[_PartBuilder], o: Obstacle, rng: np.random.Generator) -
     for ix in (-1, 1):
         for iy in (-1, 1):
             p = _PartBuilder()
-            _cuboid(p, ix * (length / 2 - 0.05), iy * (width / 2 - 0.05), 0, leg, leg, height - thick, leg_c)
+            x, y = ix * (length / 2 - 0.05), iy * (width / 2 - 0.05)
+            _cuboid(p, x, y, 0, leg, leg, height - thick, leg_c)
             b_parts.append(p)
     top = _PartBuilder()
     _cuboid(top, 0, 0, height - thick, length, width, thick, top_c)
@@ -362,11 +370,12 @@ def _bin(b: _PartBuilder, o: Obstacle, rng: np.random.Generator) -> None:
     rim = _scale(body, 0.7) if rng.random() < 0.6 else (30.0, 30.0, 30.0)  # bin-bag fold
     rim_h = min(0.05, 0.15 * height)
     taper = float(rng.uniform(0.78, 0.95))
-    if rng.random() < 0.3:  # square bin
+    if rng.random() < 0.3:  # square bin: a 4-gon ring turned 45 degrees, corners at the box
+        rx, ry, q = length / 2 * math.sqrt(2), width / 2 * math.sqrt(2), math.pi / 4
         rings = [
-            _ring(0, 0, 0, taper * length / 2 * 1.41, taper * width / 2 * 1.41, 4, math.pi / 4),
-            _ring(0, 0, height - rim_h, 0.99 * length / 2 * 1.41, 0.99 * width / 2 * 1.41, 4, math.pi / 4),
-            _ring(0, 0, height, length / 2 * 1.41, width / 2 * 1.41, 4, math.pi / 4),
+            _ring(0, 0, 0, taper * rx, taper * ry, 4, q),
+            _ring(0, 0, height - rim_h, 0.99 * rx, 0.99 * ry, 4, q),
+            _ring(0, 0, height, rx, ry, 4, q),
         ]
     else:
         n = 14
@@ -384,11 +393,13 @@ def _cone(b_parts: list[_PartBuilder], o: Obstacle, rng: np.random.Generator) ->
     white = (225.0, 225.0, 225.0)
     plate_h = 0.025
     plate = _PartBuilder()
-    _cuboid(plate, 0, 0, 0, length, width, plate_h, _scale(orange, 0.55) if rng.random() < 0.5 else (30.0, 30.0, 30.0))
+    plate_c = _scale(orange, 0.55) if rng.random() < 0.5 else (30.0, 30.0, 30.0)
+    _cuboid(plate, 0, 0, 0, length, width, plate_h, plate_c)
     b_parts.append(plate)
     r0, r1 = 0.36 * min(length, width), 0.035
     zs = [plate_h, 0.45 * height, 0.6 * height, 0.72 * height, 0.82 * height, height]
-    cols = [orange, white, orange, white, orange] if rng.random() < 0.6 else [orange, white, orange, orange, orange]
+    two_bands = rng.random() < 0.6
+    cols = [orange, white, orange, white if two_bands else orange, orange]
     n = 16
     rings = [_ring(0, 0, z, r0 + (r1 - r0) * (z - plate_h) / (height - plate_h),
                    r0 + (r1 - r0) * (z - plate_h) / (height - plate_h), n) for z in zs]
@@ -441,13 +452,15 @@ def _bag(b_parts: list[_PartBuilder], o: Obstacle, rng: np.random.Generator) -> 
     pocket_d = min(0.06, 0.25 * width)
     body_w = width - pocket_d
     by = -pocket_d / 2
+    def rect(half_l: float, half_w: float, z: float) -> np.ndarray:
+        corners = ((half_l, half_w), (-half_l, half_w), (-half_l, -half_w), (half_l, -half_w))
+        return np.array([[x, by + y, z] for x, y in corners])
+
+    # Straight sides, then a narrower rounded-off top.
     rings = [
-        np.array([[x, by + y, 0.0] for x, y in ((length / 2, body_w / 2), (-length / 2, body_w / 2),
-                                                 (-length / 2, -body_w / 2), (length / 2, -body_w / 2))]),
-        np.array([[x, by + y, 0.65 * height] for x, y in ((length / 2, body_w / 2), (-length / 2, body_w / 2),
-                                                           (-length / 2, -body_w / 2), (length / 2, -body_w / 2))]),
-        np.array([[x, by + y, height] for x, y in ((0.38 * length, 0.3 * body_w), (-0.38 * length, 0.3 * body_w),
-                                                    (-0.38 * length, -0.3 * body_w), (0.38 * length, -0.3 * body_w))]),
+        rect(length / 2, body_w / 2, 0.0),
+        rect(length / 2, body_w / 2, 0.65 * height),
+        rect(0.38 * length, 0.3 * body_w, height),
     ]
     body = _PartBuilder()
     _loft(body, rings, [main, _scale(main, 1.05)], _scale(main, 1.1), _scale(main, 0.6))
@@ -481,6 +494,7 @@ def _flatten(parts: list[Part]) -> Mesh:
         v_off += len(p.vertices)
         f_off += len(p.faces)
     parent = np.concatenate([p.parent for p in parts])
+    offsets = np.cumsum([0] + [len(p.vertices) for p in parts[:-1]])
     mesh = Mesh(
         vertices=np.concatenate([p.vertices for p in parts]),
         body_vertex=np.concatenate([p.body_vertex for p in parts]),
@@ -492,21 +506,47 @@ def _flatten(parts: list[Part]) -> Mesh:
         body_faces=np.flatnonzero(parent < 0),
         decals=decals,
         part_centres=np.array([p.centre for p in parts]),
+        part_body_vertices=tuple(
+            np.flatnonzero(p.body_vertex) + int(off) for p, off in zip(parts, offsets)
+        ),
     )
     for arr in (mesh.vertices, mesh.normals, mesh.points, mesh.colours):
         arr.setflags(write=False)
     return mesh
 
 
-@lru_cache(maxsize=1024)
-def build_mesh(o: Obstacle) -> Mesh:
-    """The obstacle in world coordinates (cached: obstacles are immutable)."""
-    rng = np.random.default_rng([o.variant, sum(map(ord, o.cls))])
+@lru_cache(maxsize=512)
+def _local_mesh(
+    cls: str, size: tuple[float, float, float], colour: BGR | None, variant: int
+) -> Mesh:
+    """The obstacle at the origin, unturned: its shape depends on these fields only."""
+    o = Obstacle(cls, 0.0, 0.0, 0.0, size, colour, variant)
+    rng = np.random.default_rng([variant, sum(map(ord, cls))])
     builders: list[_PartBuilder] = []
-    if o.cls in _SINGLE:
+    if cls in _SINGLE:
         b = _PartBuilder()
-        _SINGLE[o.cls](b, o, rng)
+        _SINGLE[cls](b, o, rng)
         builders.append(b)
     else:
-        _MULTI[o.cls](builders, o, rng)
-    return _flatten([b.build(o.yaw, o.x, o.y) for b in builders])
+        _MULTI[cls](builders, o, rng)
+    return _flatten([b.build() for b in builders])
+
+
+@lru_cache(maxsize=1024)
+def build_mesh(o: Obstacle) -> Mesh:
+    """The obstacle in world coordinates. Cached twice over: per obstacle (they are
+    immutable), and per shape, so an obstacle that moves only costs a rigid transform."""
+    local = _local_mesh(o.cls, o.dims, o.colour, o.variant)
+    c, s = math.cos(o.yaw), math.sin(o.yaw)
+    rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    shift = np.array([o.x, o.y, 0.0])
+    moved = replace(
+        local,
+        vertices=local.vertices @ rot.T + shift,
+        normals=local.normals @ rot.T,
+        points=local.points @ rot.T + shift,
+        part_centres=local.part_centres @ rot.T + shift,
+    )
+    for arr in (moved.vertices, moved.normals, moved.points):
+        arr.setflags(write=False)
+    return moved

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from alpha_n_daemon.detection.camera_model import CameraModel, Pose2D
-from alpha_n_daemon.detection.synth_render import distance_to, in_path
+from alpha_n_daemon.detection.synth_geometry import distance_to, in_path
 from alpha_n_daemon.detection.synth_world import (
     BGR,
     OBSTACLE_CLASSES,
@@ -78,6 +78,8 @@ def random_style(rng: np.random.Generator) -> SceneStyle:
     warm = rng.uniform(-0.08, 0.08)
     blur = 0.0 if rng.random() < 0.4 else float(rng.uniform(1.5, 7.0))
     angle = float(rng.normal(90, 15)) if rng.random() < 0.65 else float(rng.normal(0, 10))
+    cb, cg, cr = np.array([1.0 - warm, 1.0, 1.0 + warm]) + rng.normal(0, 0.03, 3)
+    cast = (float(cb), float(cg), float(cr))
     return SceneStyle(
         floor=floor,
         floor_colour=c1,  # type: ignore[arg-type]
@@ -89,11 +91,12 @@ def random_style(rng: np.random.Generator) -> SceneStyle:
         light_dir=(horiz * math.cos(az), horiz * math.sin(az), 1.0),
         ambient=float(rng.uniform(0.4, 0.7)),
         fog_distance_m=float(rng.uniform(8, 25)),
+        contact_shadow=float(rng.uniform(0.15, 0.6)),
         gain=float(np.clip(rng.normal(1.0, 0.18), 0.55, 1.45)),
         gradient=float(rng.uniform(-0.35, 0.35)),
         gradient_angle_rad=float(rng.uniform(0, 2 * math.pi)),
         vignetting=float(rng.uniform(0.0, 0.45)),
-        colour_cast=(1.0 - warm + rng.normal(0, 0.03), 1.0 + rng.normal(0, 0.03), 1.0 + warm + rng.normal(0, 0.03)),
+        colour_cast=cast,
         motion_blur_px=blur,
         motion_blur_angle_deg=angle,
         noise_sigma=float(rng.uniform(0, 8)),
@@ -111,7 +114,10 @@ class _Layout:
     pose: Pose2D
 
 
-def _doors(rng: np.random.Generator, length: float, wall_h: float, max_doors: int) -> tuple[Door, ...]:
+def _doors(
+    rng: np.random.Generator, length: float, wall_h: float, max_doors: int
+) -> tuple[Door, ...]:
+    """Up to `max_doors` non-overlapping doors along a wall of `length`."""
     doors = []
     pos = 0.3
     for _ in range(max_doors):
@@ -122,8 +128,12 @@ def _doors(rng: np.random.Generator, length: float, wall_h: float, max_doors: in
             break
         frame = float(rng.uniform(0.03, 0.09))
         doors.append(Door(
-            offset_m=offset, width_m=width, height_m=min(float(rng.uniform(1.95, 2.15)), wall_h - frame - 0.05),
-            colour=_choice(rng, DOOR_COLOURS), frame_colour=_choice(rng, FRAME_COLOURS), frame_width_m=frame,
+            offset_m=offset,
+            width_m=width,
+            height_m=min(float(rng.uniform(1.95, 2.15)), wall_h - frame - 0.05),
+            colour=_choice(rng, DOOR_COLOURS),
+            frame_colour=_choice(rng, FRAME_COLOURS),
+            frame_width_m=frame,
         ))
         pos = offset + width + frame
     return tuple(doors)
@@ -166,7 +176,8 @@ def _corridor(rng: np.random.Generator) -> _Layout:
     walls.append(wall(x0, -hw, x0, hw))
     if rng.random() < 0.65:
         walls.append(wall(length, -hw, length, hw, 1 if w > 1.3 else 0))
-    pose = Pose2D(float(rng.uniform(-0.5, 1.5)), float(rng.uniform(-0.35, 0.35) * w), float(rng.normal(0, 0.2)))
+    x, y = float(rng.uniform(-0.5, 1.5)), float(rng.uniform(-0.35, 0.35) * w)
+    pose = Pose2D(x, y, float(rng.normal(0, 0.2)))
     return _Layout(walls, free, pose)
 
 
@@ -175,7 +186,12 @@ def _room(rng: np.random.Generator) -> _Layout:
     d = float(rng.uniform(3.0, 8.0))
     w = float(rng.uniform(3.0, 8.0))
     hw = w / 2
-    walls = [wall(0, -hw, d, -hw, 2), wall(d, -hw, d, hw, 2), wall(d, hw, 0, hw, 2), wall(0, hw, 0, -hw, 1)]
+    walls = [
+        wall(0, -hw, d, -hw, 2),
+        wall(d, -hw, d, hw, 2),
+        wall(d, hw, 0, hw, 2),
+        wall(0, hw, 0, -hw, 1),
+    ]
     x = float(rng.uniform(0.4, max(0.5, 0.45 * d)))
     y = float(rng.uniform(-hw + 0.5, hw - 0.5))
     # Look into the room, towards a point on its far half.
@@ -198,7 +214,9 @@ def _junction(rng: np.random.Generator) -> _Layout:
         wall(length, span, length + w2, span), wall(length, -span, length + w2, -span),
     ]
     free = [(x0, -hw, length, hw), (length, -span, length + w2, span)]
-    pose = Pose2D(float(rng.uniform(-0.5, 1.5)), float(rng.uniform(-0.3, 0.3) * w), float(rng.normal(0, 0.2)))
+    pose = Pose2D(
+        float(rng.uniform(-0.5, 1.5)), float(rng.uniform(-0.3, 0.3) * w), float(rng.normal(0, 0.2))
+    )
     return _Layout(walls, free, pose)
 
 
@@ -213,9 +231,13 @@ def _random_size(rng: np.random.Generator, cls: str) -> tuple[float, float, floa
     return (length, width, float(rng.uniform(h0, h1)))
 
 
-def _inside(free: list[tuple[float, float, float, float]], pts: list[tuple[float, float]], margin: float) -> bool:
+def _inside(
+    free: list[tuple[float, float, float, float]], pts: list[tuple[float, float]], margin: float
+) -> bool:
+    """Every point lies in some free rectangle, `margin` away from its edges."""
+    m = margin
     return all(
-        any(x0 + margin <= x <= x1 - margin and y0 + margin <= y <= y1 - margin for x0, y0, x1, y1 in free)
+        any(x0 + m <= x <= x1 - m and y0 + m <= y <= y1 - m for x0, y0, x1, y1 in free)
         for x, y in pts
     )
 
@@ -223,7 +245,9 @@ def _inside(free: list[tuple[float, float, float, float]], pts: list[tuple[float
 class _Placer:
     """Rejection sampler for obstacles in the layout frame."""
 
-    def __init__(self, layout: _Layout, camera: CameraModel, half_width: float, path_len: float) -> None:
+    def __init__(
+        self, layout: _Layout, camera: CameraModel, half_width: float, path_len: float
+    ) -> None:
         self.layout = layout
         self.camera = camera
         self.half_width = half_width
@@ -264,17 +288,22 @@ def random_scene(
 ) -> tuple[Pose2D, list[Wall], list[Obstacle], SceneStyle]:
     """One random scene: (pose, walls, obstacles, style), all in world coordinates.
 
-    `classes`: obstacle classes to place ("door" may be listed too; doors are always part of
-    the walls). With probability `p_empty` there are no obstacles; overall about `p_in_path`
-    of the scenes have an obstacle in the path rectangle ahead (the same rectangle
-    `render_view` uses for `in_path`), all other obstacles being kept out of it.
+    `classes`: obstacle classes to place ("door" and "wall_corner" may be listed too; they
+    are always part of the walls). With probability `p_empty` there are no obstacles;
+    overall about `p_in_path` of the scenes have an obstacle in the path rectangle ahead
+    (the same rectangle `render_view` uses for `in_path`), all other obstacles being kept
+    out of it. `camera` (default: the Pi camera) decides which bearings are in view.
     """
     obstacle_classes = [c for c in classes if c in OBSTACLE_CLASSES]
     unknown = [c for c in classes if c not in RENDERABLE_CLASSES]
     if unknown:
-        raise ValueError(f"random_scene: unknown classes {unknown}; known: {', '.join(RENDERABLE_CLASSES)}")
+        raise ValueError(
+            f"random_scene: unknown classes {unknown}; known: {', '.join(RENDERABLE_CLASSES)}"
+        )
     if not 0 <= p_empty <= 1 or not 0 <= p_in_path <= 1 - p_empty + 1e-12:
-        raise ValueError(f"random_scene: need 0 <= p_in_path ({p_in_path}) <= 1 - p_empty ({p_empty})")
+        raise ValueError(
+            f"random_scene: need 0 <= p_in_path ({p_in_path}) <= 1 - p_empty ({p_empty})"
+        )
     camera = camera if camera is not None else CameraModel.default()
     kind = rng.random()
     layout = _corridor(rng) if kind < 0.45 else _room(rng) if kind < 0.85 else _junction(rng)
@@ -283,11 +312,14 @@ def random_scene(
     half_fov = math.atan(camera.cx / camera.fx)
     if obstacle_classes and rng.random() >= p_empty:
         blocked = rng.random() < p_in_path / max(1e-9, 1 - p_empty)
-        n_other = int(rng.integers(0 if blocked else 1, max_obstacles if blocked else max_obstacles + 1))
+        # A blocked scene has the blocker plus 0..max-1 others; a clear one 1..max.
+        lo = 0 if blocked else 1
+        n_other = int(rng.integers(lo, max_obstacles + lo))
         if blocked:
             for _ in range(30):
                 fwd = 0.45 + 2.5 * float(rng.random()) ** 1.3
-                if placer.try_place(rng, _choice(rng, obstacle_classes), fwd, float(rng.uniform(-0.15, 0.15)), True):
+                lateral = float(rng.uniform(-0.15, 0.15))
+                if placer.try_place(rng, _choice(rng, obstacle_classes), fwd, lateral, True):
                     break
         for _ in range(n_other):
             for _ in range(30):
@@ -322,7 +354,9 @@ def _transform(
     walls = []
     for w in layout.walls:
         (x1, y1), (x2, y2) = move(w.x1, w.y1), move(w.x2, w.y2)
-        walls.append(Wall(x1, y1, x2, y2, w.height_m, w.colour, w.baseboard_colour, w.baseboard_height_m, w.doors))
+        walls.append(Wall(
+            x1, y1, x2, y2, w.height_m, w.colour, w.baseboard_colour, w.baseboard_height_m, w.doors
+        ))
     obs = []
     for o in obstacles:
         x, y = move(o.x, o.y)

@@ -31,8 +31,11 @@ FLOOR_LEVELS: tuple[LevelSpec, ...] = (
     LevelSpec(0.0, 1, 0.6, 0.9),
     LevelSpec(0.7, 2, 1.8, 1.6),
     LevelSpec(1.3, 4, 3.5, 3.1),
-    LevelSpec(2.5, 8, 8.0, 18.0),
+    LevelSpec(2.5, 8, 8.0, 12.0),
 )
+
+
+MAX_LEVEL_TEXELS = 1024
 
 
 @dataclass(frozen=True, eq=False)
@@ -75,6 +78,16 @@ def _wrap_blur(img: np.ndarray, sigma_x: float, sigma_y: float | None = None) ->
     return out[py : py + img.shape[0], px : px + img.shape[1]]
 
 
+def _smooth_noise(rng: np.random.Generator, size: int, sigma: float, amp: float) -> np.ndarray:
+    """Periodic low-frequency noise (size x size, std about `amp`): blurred at a quarter
+    of the resolution and enlarged, four times cheaper than blurring at full size."""
+    small = size // 4
+    base = _wrap_blur(rng.normal(0, 1, (small, small)).astype(np.float32), sigma / 4)
+    big = cv2.resize(np.tile(base, (3, 3)), (3 * size, 3 * size), interpolation=cv2.INTER_CUBIC)
+    out = big[size : 2 * size, size : 2 * size]
+    return out * (amp / max(1e-6, float(out.std())))
+
+
 def _tiles(style: SceneStyle, rng: np.random.Generator) -> tuple[np.ndarray, float]:
     per_tile = 48
     n = max(2, min(6, int(round(1.6 / style.floor_scale_m))))
@@ -91,7 +104,7 @@ def _tiles(style: SceneStyle, rng: np.random.Generator) -> tuple[np.ndarray, flo
                 c = 0.5 * (base + other) * float(rng.uniform(0.95, 1.05))
             tex[i * per_tile : (i + 1) * per_tile, j * per_tile : (j + 1) * per_tile] = c
     tex += rng.normal(0, 3.0, (size, size, 1)).astype(np.float32)
-    mottle = _wrap_blur(rng.normal(0, 10, (size, size)).astype(np.float32), 6)
+    mottle = _smooth_noise(rng, size, 6, 2.0)
     tex += mottle[..., None]
     mpt = style.floor_scale_m / per_tile
     grout = max(1, int(round(0.005 / mpt)))
@@ -126,11 +139,11 @@ def _wood(style: SceneStyle, rng: np.random.Generator) -> tuple[np.ndarray, floa
 
 def _carpet(style: SceneStyle, rng: np.random.Generator) -> tuple[np.ndarray, float]:
     size = 256
-    mpt = max(0.002, style.floor_scale_m / 128)
+    mpt = max(0.003, style.floor_scale_m / 64)
     base = np.array(style.floor_colour, np.float32)
     other = np.array(style.floor_colour2, np.float32)
     fine = rng.normal(0, 9, (size, size, 1)).astype(np.float32)
-    mottle = _wrap_blur(rng.normal(0, 14, (size, size)).astype(np.float32), 10)[..., None]
+    mottle = _smooth_noise(rng, size, 10, 4.0)[..., None]
     flecks = (rng.random((size, size, 1)) < 0.04).astype(np.float32)
     tex = base + fine + mottle
     tex = tex * (1 - flecks) + other * flecks
@@ -142,7 +155,7 @@ def _plain(style: SceneStyle, rng: np.random.Generator) -> tuple[np.ndarray, flo
     mpt = max(0.004, style.floor_scale_m / 64)
     base = np.array(style.floor_colour, np.float32)
     other = np.array(style.floor_colour2, np.float32)
-    mottle = _wrap_blur(rng.normal(0, 1, (size, size)).astype(np.float32), 18)
+    mottle = _smooth_noise(rng, size, 18, 1.0)
     mottle /= max(1e-6, float(np.abs(mottle).max()))
     t = (0.5 + 0.5 * mottle)[..., None] * 0.35
     tex = base * (1 - t) + other * t + rng.normal(0, 2.5, (size, size, 1)).astype(np.float32)
@@ -174,7 +187,7 @@ def floor_texture(style: SceneStyle) -> FloorTexture:
     return _floor_texture(floor_only)
 
 
-@lru_cache(maxsize=64)
+@lru_cache(maxsize=8)
 def _floor_texture(style: SceneStyle) -> FloorTexture:
     rng = np.random.default_rng(style.texture_seed)
     tex, mpt = _FLOORS[style.floor](style, rng)
@@ -187,7 +200,10 @@ def _floor_texture(style: SceneStyle) -> FloorTexture:
         img = _wrap_blur(tex, spec.blur_texels)
         n = period_texels // spec.downsample
         img = cv2.resize(img, (n, n), interpolation=cv2.INTER_AREA)
+        # Periods to tile on each side of the camera's own, capped so that no level image
+        # grows past MAX_LEVEL_TEXELS (beyond its reach the floor is the border colour).
         before = int(math.ceil(spec.reach_m / period_m))
+        before = max(1, min(before, (MAX_LEVEL_TEXELS // n - 1) // 2))
         tiled = np.tile(np.clip(img, 0, 255).astype(np.uint8), (2 * before + 1, 2 * before + 1, 1))
         tiled.setflags(write=False)
         levels.append(FloorLevel(tiled, mpt * spec.downsample, period_m, before))
@@ -197,7 +213,7 @@ def _floor_texture(style: SceneStyle) -> FloorTexture:
     )
 
 
-@lru_cache(maxsize=64)
+@lru_cache(maxsize=8)
 def lighting_map(style: SceneStyle, width: int, height: int) -> np.ndarray | None:
     """Per-pixel, per-channel gain (H, W, 3) float32 combining global gain, a linear
     brightness gradient, vignetting and colour cast; None when it would be all ones."""
@@ -212,14 +228,15 @@ def lighting_map(style: SceneStyle, width: int, height: int) -> np.ndarray | Non
     v, u = np.mgrid[0:height, 0:width].astype(np.float32)
     du, dv = u + 0.5 - width / 2.0, v + 0.5 - height / 2.0
     half_diag = math.hypot(width / 2.0, height / 2.0)
-    ramp = (du * math.cos(style.gradient_angle_rad) + dv * math.sin(style.gradient_angle_rad)) / half_diag
+    a = style.gradient_angle_rad
+    ramp = (du * math.cos(a) + dv * math.sin(a)) / half_diag
     vignette = 1.0 - style.vignetting * (du * du + dv * dv) / (half_diag * half_diag)
     g = style.gain * (1.0 + style.gradient * ramp) * vignette
     cast = np.asarray(style.colour_cast, np.float32)
     return np.ascontiguousarray(g[..., None] * cast, dtype=np.float32)
 
 
-@lru_cache(maxsize=8)
+@lru_cache(maxsize=4)
 def noise_bank(width: int, height: int) -> np.ndarray:
     """A fixed field of unit Gaussian noise, twice the image size: each frame takes a window
     at a random offset. Drawing 230k fresh normals per frame would cost more than the whole

@@ -16,10 +16,12 @@ BGR = tuple[int, int, int]
 
 #: Obstacle classes the renderer can build (see synth_meshes for their geometry).
 OBSTACLE_CLASSES: tuple[str, ...] = ("box", "chair", "bin", "person_legs", "cone", "bag", "table")
-#: Extra annotatable class: doors are part of walls, not obstacles.
+#: Extra annotatable classes, parts of walls rather than obstacles: doors, and the places
+#: where two walls meet at an angle (the box covers 20 cm of each wall next to the corner).
 DOOR_CLASS = "door"
+CORNER_CLASS = "wall_corner"
 #: Everything `render_view` can put a box around.
-RENDERABLE_CLASSES: tuple[str, ...] = (*OBSTACLE_CLASSES, DOOR_CLASS)
+RENDERABLE_CLASSES: tuple[str, ...] = (*OBSTACLE_CLASSES, DOOR_CLASS, CORNER_CLASS)
 
 #: Default (length, width, height) per class: length along the obstacle's yaw, width across.
 DEFAULT_SIZES: dict[str, tuple[float, float, float]] = {
@@ -124,7 +126,9 @@ class Obstacle:
                 f"Obstacle: unknown class {self.cls!r}; known: {', '.join(OBSTACLE_CLASSES)}"
             )
         if self.size is not None and (len(self.size) != 3 or min(self.size) <= 0):
-            raise ValueError(f"Obstacle {self.cls}: size must be 3 positive metres, got {self.size}")
+            raise ValueError(
+                f"Obstacle {self.cls}: size must be 3 positive metres, got {self.size}"
+            )
         _check_colour(f"Obstacle {self.cls}.colour", self.colour)
 
     @property
@@ -158,7 +162,8 @@ class SceneStyle:
     far_colour: BGR = (60, 62, 65)  # what is seen through an open end, beyond every wall
     light_dir: tuple[float, float, float] = (0.35, 0.25, 0.90)  # towards the light, world
     ambient: float = 0.55
-    fog_distance_m: float = 14.0  # far floor fades to its mean colour
+    fog_distance_m: float = 14.0  # far floor fades to its mean colour, far walls to far_colour
+    contact_shadow: float = 0.4  # darkening of the floor right under a solid obstacle (0: none)
     gain: float = 1.0
     gradient: float = 0.0  # +- relative brightness change across the image
     gradient_angle_rad: float = 0.0  # direction of the brightness ramp in the image
@@ -180,5 +185,9 @@ class SceneStyle:
             raise ValueError(f"SceneStyle.jpeg_quality: {self.jpeg_quality} outside 1-100")
         if self.motion_blur_px < 0 or self.noise_sigma < 0 or self.vignetting < 0:
             raise ValueError("SceneStyle: blur, noise and vignetting must be >= 0")
+        if not 0.0 <= self.contact_shadow <= 1.0:
+            raise ValueError(f"SceneStyle.contact_shadow: {self.contact_shadow} outside 0-1")
+        if self.fog_distance_m <= 0:
+            raise ValueError(f"SceneStyle.fog_distance_m: must be > 0, got {self.fog_distance_m}")
         for name in ("floor_colour", "floor_colour2", "ceiling_colour", "far_colour"):
             _check_colour(f"SceneStyle.{name}", getattr(self, name))

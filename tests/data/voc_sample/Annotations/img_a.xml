@@ -1,0 +1,15 @@
+<annotation>
+  <folder>JPEGImages</folder>
+  <filename>img_a.jpg</filename>
+  <size><width>40</width><height>30</height><depth>3</depth></size>
+  <object>
+    <name>box</name>
+    <difficult>0</difficult>
+    <bndbox><xmin>3</xmin><ymin>4</ymin><xmax>12</xmax><ymax>20</ymax></bndbox>
+  </object>
+  <object>
+    <name>chair</name>
+    <difficult>1</difficult>
+    <bndbox><xmin>21</xmin><ymin>6</ymin><xmax>38</xmax><ymax>29</ymax></bndbox>
+  </object>
+</annotation>

@@ -1,0 +1,10 @@
+<annotation>
+  <folder>JPEGImages</folder>
+  <filename>img_b.jpg</filename>
+  <size><width>40</width><height>30</height><depth>3</depth></size>
+  <object>
+    <name>person</name>
+    <difficult>0</difficult>
+    <bndbox><xmin>6</xmin><ymin>2</ymin><xmax>15</xmax><ymax>30</ymax></bndbox>
+  </object>
+</annotation>
