@@ -88,6 +88,18 @@ class SimObstacle(StrictModel):
     cls: str = "box"
     appear_at_s: float = Field(default=0.0, ge=0)  # sim time it appears
     remove_at_s: float | None = None  # sim time it goes away (None: stays)
+    #: a moving obstacle (a person walking) heads for this grid point once it appears ...
+    to_row: float | None = None
+    to_col: float | None = None
+    speed_mps: float = Field(default=0.0, ge=0, le=3)  # ... at this speed, then stands there
+
+    @model_validator(mode="after")
+    def _moves_somewhere(self) -> "SimObstacle":
+        if (self.to_row is None) != (self.to_col is None):
+            raise ValueError("give both to_row and to_col (or neither)")
+        if self.to_row is not None and self.speed_mps <= 0:
+            raise ValueError("a moving obstacle (to_row/to_col) needs speed_mps > 0")
+        return self
 
 
 class SimulationConfig(StrictModel):

@@ -12,7 +12,8 @@ Physics, deliberately simple but with the errors that matter to the robot:
   Ornstein-Uhlenbeck process), so odometry drifts the way it does on a real floor;
 - the encoder counts the rim, quantised to counts, with a little read noise;
 - the robot moves by differential-drive kinematics from the two ground speeds;
-- tags lie at the map's nodes; obstacles are discs placed in grid coordinates.
+- tags lie at the map's nodes; obstacles are discs placed in grid coordinates, standing
+  or walking to a goal; the corridors' sides are walls (touching one is a collision).
 """
 
 from __future__ import annotations
@@ -24,10 +25,12 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from alpha_n_daemon.config import AlphaNConfig
+from alpha_n_daemon.navigation.geometry import FreeSpace
 from alpha_n_daemon.planning.floor_map import FloorMap
 from alpha_n_daemon.rfid.payload import encode_payload
 
 SUBSTEP_S = 0.005
+WALL_CHECK_EVERY = 10  # sub-steps between wall-contact checks (50 ms: 15 mm at cruise)
 
 
 @dataclass
@@ -51,16 +54,35 @@ class SimTag:
 
 @dataclass
 class SimObstacleState:
-    x: float
+    x: float  # where it is now
     y: float
     radius_m: float
     cls: str
     appear_at_s: float
     remove_at_s: float | None
+    start: tuple[float, float] = (0.0, 0.0)
+    goal: tuple[float, float] | None = None  # a walker heads here at speed_mps
+    speed_mps: float = 0.0
     in_contact: bool = False
 
     def present(self, t: float) -> bool:
         return t >= self.appear_at_s and (self.remove_at_s is None or t < self.remove_at_s)
+
+    def move_to_time(self, t: float) -> None:
+        if self.goal is None or t < self.appear_at_s:
+            return
+        (x0, y0), (x1, y1) = self.start, self.goal
+        length = math.hypot(x1 - x0, y1 - y0)
+        f = 1.0 if length == 0 else min(1.0, self.speed_mps * (t - self.appear_at_s) / length)
+        self.x, self.y = x0 + f * (x1 - x0), y0 + f * (y1 - y0)
+
+    @property
+    def velocity(self) -> tuple[float, float]:
+        if self.goal is None or (self.x, self.y) == self.goal:
+            return 0.0, 0.0
+        dx, dy = self.goal[0] - self.start[0], self.goal[1] - self.start[1]
+        n = math.hypot(dx, dy)
+        return self.speed_mps * dx / n, self.speed_mps * dy / n
 
 
 @dataclass
@@ -96,8 +118,19 @@ class SimWorld:
                                     encode_payload(node.id, sim.tag_codes.get(node.id))))
         cell = self.floor_map.cell_size_m
         for ob in sim.obstacles:
+            start = (ob.col * cell, -ob.row * cell)
+            goal = None if ob.to_row is None else (ob.to_col * cell, -ob.to_row * cell)
             self.obstacles.append(SimObstacleState(
-                ob.col * cell, -ob.row * cell, ob.radius_m, ob.cls, ob.appear_at_s, ob.remove_at_s))
+                start[0], start[1], ob.radius_m, ob.cls, ob.appear_at_s, ob.remove_at_s,
+                start=start, goal=goal, speed_mps=ob.speed_mps))
+        # The walls are the corridors' sides: driving into one is a collision too.
+        self.free_space = FreeSpace.from_corridors(
+            [(self.floor_map.position_m(a.from_id),
+              self.floor_map.position_m(a.to_id), a.width_m)
+             for a in self.floor_map.corridors()])
+        self.wall_contacts = 0
+        self._touching_wall = False
+        self._steps = 0
 
     @classmethod
     def at_node(cls, cfg: AlphaNConfig, floor_map: FloorMap, clock: Callable[[], float],
@@ -148,11 +181,20 @@ class SimWorld:
 
     def _check_contacts(self) -> None:
         for ob in self.obstacles:
+            ob.move_to_time(self.t)
             touching = ob.present(self.t) and math.hypot(ob.x - self.x, ob.y - self.y) < (
                 ob.radius_m + self.cfg.robot.radius_m)
             if touching and not ob.in_contact:
                 self.collisions += 1
             ob.in_contact = touching
+        self._steps += 1
+        if self._steps % WALL_CHECK_EVERY == 0:
+            clearance = float(self.free_space.clearance(np.array([[self.x, self.y]]))[0])
+            touching = clearance < self.cfg.robot.radius_m
+            if touching and not self._touching_wall:
+                self.wall_contacts += 1
+                self.collisions += 1
+            self._touching_wall = touching
 
     # ------------------------------------------------------------------ sensors
 
