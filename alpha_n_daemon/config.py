@@ -21,10 +21,11 @@ from typing import Literal
 from pydantic import Field, ValidationError, field_validator, model_validator
 
 from alpha_n_daemon.config_base import StrictModel
-from alpha_n_daemon.detection.camera_model import CameraConfig
 from alpha_n_daemon.detection.config import DetectorConfig
 from alpha_n_daemon.map_config import MapConfig, check_map
 from alpha_n_daemon.motors.config import MotorsConfig
+from alpha_n_daemon.navigation.config import AvoidanceConfig, check_drive_limits
+from alpha_n_daemon.perception.camera_section import CameraSection
 from alpha_n_daemon.rfid.config import RfidConfig
 from alpha_n_daemon.rfid.table1 import decode_code
 
@@ -49,6 +50,13 @@ class RuntimeConfig(StrictModel):
     mission_timeout_s: float = Field(default=3600.0, gt=0)
     #: at the ends of a route, how long to wait for the node's tag before calling it missed
     tag_grace_s: float = Field(default=1.0, ge=0)
+    #: drive around obstacles with the local planner (DWA + APF); false: stop and wait
+    avoid_obstacles: bool = True
+    #: a corridor the local planner reports blocked for this long is closed for the mission
+    #: and the route re-planned without it
+    replan_after_blocked_s: float = Field(default=15.0, gt=0)
+    #: no route left: wait this long, look again, then fail the mission
+    no_route_wait_s: float = Field(default=30.0, ge=0)
 
     @property
     def exits_when_done(self) -> bool:
@@ -142,9 +150,37 @@ class AlphaNConfig(StrictModel):
     simulation: SimulationConfig = SimulationConfig()
     motors: MotorsConfig = MotorsConfig()
     rfid: RfidConfig = RfidConfig()
-    camera: CameraConfig = CameraConfig()
+    avoidance: AvoidanceConfig = AvoidanceConfig()
+    camera: CameraSection = CameraSection()
     detector: DetectorConfig = DetectorConfig()
     missions: list[MissionConfig] = Field(default_factory=list)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _avoidance_follows_the_robot(cls, data):
+        # One source for the robot's size, speed and control period: [avoidance] takes them
+        # from [robot] and [runtime] unless it sets its own.
+        if not isinstance(data, dict):
+            return data
+        avoidance = data.get("avoidance", {})
+        robot, runtime = data.get("robot", {}), data.get("runtime", {})
+        if not all(isinstance(x, dict) for x in (avoidance, robot, runtime)):
+            return data
+        derived = {
+            "robot_radius_m": robot.get("radius_m", RobotConfig.model_fields["radius_m"].default),
+            "max_speed_mps": robot.get("cruise_speed_mps",
+                                       RobotConfig.model_fields["cruise_speed_mps"].default),
+            "max_accel_mps2": robot.get("max_accel_mps2",
+                                        RobotConfig.model_fields["max_accel_mps2"].default),
+            "max_yaw_rate_rps": robot.get("turn_rate_rps",
+                                          RobotConfig.model_fields["turn_rate_rps"].default),
+            "control_period_s": runtime.get(
+                "control_period_s", RuntimeConfig.model_fields["control_period_s"].default),
+        }
+        # a bad [robot] value is reported there, not a second time under [avoidance]
+        derived = {k: v for k, v in derived.items()
+                   if isinstance(v, (int, float)) and not isinstance(v, bool) and v > 0}
+        return {**data, "avoidance": {**derived, **avoidance}}
 
     @field_validator("missions")
     @classmethod
@@ -233,6 +269,19 @@ def _problems_from_pydantic(exc: ValidationError) -> Iterator[ConfigProblem]:
 
 def _cross_checks(cfg: AlphaNConfig) -> Iterator[tuple[str, str]]:
     yield from check_map(cfg.map)
+    try:
+        check_drive_limits(cfg.avoidance, cfg.robot.wheel_diameter_m, cfg.robot.track_width_m,
+                           cfg.motors.max_rpm)
+    except ValueError as exc:
+        yield "avoidance", str(exc)
+    if cfg.robot.wheel_rpm_for_speed(cfg.robot.cruise_speed_mps) > cfg.motors.max_rpm:
+        yield "robot.cruise_speed_mps", (
+            f"{cfg.robot.cruise_speed_mps:g} m/s needs "
+            f"{cfg.robot.wheel_rpm_for_speed(cfg.robot.cruise_speed_mps):.0f} RPM at the wheels, "
+            f"above motors.max_rpm = {cfg.motors.max_rpm:g}")
+    if cfg.rfid.relocation_rpm > cfg.motors.max_rpm:
+        yield "rfid.relocation_rpm", (
+            f"{cfg.rfid.relocation_rpm:g} RPM is above motors.max_rpm = {cfg.motors.max_rpm:g}")
     node_ids = {n.id for n in cfg.map.nodes}
     for i, mission in enumerate(cfg.missions):
         for key in ("source", "destination"):

@@ -67,7 +67,11 @@ async def _spin(cfg: AlphaNConfig, rpm: float, seconds: float, simulated: bool):
         driver, worker = devices.motors, devices.motor_worker
     else:
         worker = ThreadWorker("motors")
-        driver = await worker.call(build_motor_driver, cfg)
+        try:
+            driver = await worker.call(build_motor_driver, cfg)
+        except BaseException:
+            worker.shutdown()
+            raise
     bus = Bus()
     speed_loop = SpeedLoop(driver, worker, cfg.motors, bus, cfg.runtime.loop_lag_warn_ms / 1e3)
     task = asyncio.create_task(speed_loop.run())

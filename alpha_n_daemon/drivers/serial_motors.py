@@ -54,6 +54,12 @@ from alpha_n_daemon.motors.config import MotorsConfig
 log = structlog.get_logger(__name__)
 
 
+def _serial_timeout() -> type[Exception]:
+    import serial  # pyserial is a core dependency; imported lazily like the rest of this module
+
+    return serial.SerialTimeoutException
+
+
 class MotorLinkError(DriverError):
     """The motor board's link is down: silent, garbled or the port failed."""
 
@@ -177,6 +183,7 @@ class SerialMotorDriver(MotorDriver):
         self._port_error: str | None = None
         self._closing = threading.Event()
         self._closed = False
+        self.write_timeouts = 0  # SET_SPEED writes pyserial reported as timed out
         self._reader = threading.Thread(target=self._read_loop, name=f"motor-link {self.name}", daemon=True)
         self._reader.start()
 
@@ -308,7 +315,14 @@ class SerialMotorDriver(MotorDriver):
         frame = encode_set_speed(self._signs[0] * duties[0], self._signs[1] * duties[1])
         try:
             self._send(frame)
-        except Exception as exc:  # noqa: BLE001 (SerialTimeoutException, SerialException, OSError)
+        except _serial_timeout() as exc:
+            # pyserial 3.5 raises this after a complete write when the writing thread was
+            # descheduled past write_timeout; a truly dead link shows up as missing telemetry
+            # (read_encoders) and the board's own watchdog stops the motors meanwhile.
+            self.write_timeouts += 1
+            log.warning("motor_board_write_timeout", port=self.name, error=str(exc),
+                        count=self.write_timeouts)
+        except Exception as exc:  # noqa: BLE001 (SerialException, OSError)
             raise MotorLinkError(f"motor board on {self.name}: sending SET_SPEED failed: {exc}") from exc
 
     def ping(self) -> None:

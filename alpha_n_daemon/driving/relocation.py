@@ -1,18 +1,21 @@
 """The relocation scan (paper abstract and section 4): when the robot has lost its place, it
 sweeps its RFID antenna over the floor with the wheels at >= 200 RPM until it reads a tag.
 
-The sweep is an Archimedean spiral around the point where the robot is: it starts as a spin
-in place and widens by `spacing_m` per turn (about the antenna's reading width, so the
+The sweep is an Archimedean spiral around the point where the tag should be: it starts as a
+spin in place and widens by `spacing_m` per turn (about the antenna's reading width, so the
 sweeps leave no gaps), up to `max_radius_m` (the corridor's free half-width), then narrows
-again, and so on. It is driven open-loop by wheel speeds: the outer wheel runs at the scan
-RPM, the inner one at the speed that gives the spiral's current radius of curvature. The
-speed loop holds both.
+again, and so on. The robot pursues a point running ahead of it on the spiral (pure
+pursuit on the odometry pose, so the spiral stays centred where it should be), with the
+wheel speeds scaled so the faster wheel turns at the scan RPM. The speed loop holds both.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+
+#: how far round the spiral the pursued point runs ahead of the robot
+LEAD_ANGLE_RAD = 0.8
 
 
 @dataclass(frozen=True)
@@ -36,9 +39,23 @@ class SpiralScan:
         s = phase if phase <= cycle else 2 * cycle - phase
         return math.sqrt(2 * b * s)
 
-    def wheel_rpm(self, elapsed_s: float) -> tuple[float, float]:
-        """(left, right) RPM turning counter-clockwise on the current radius."""
+    def wheel_rpm(self, pose_xy_theta: tuple[float, float, float],
+                  centre: tuple[float, float], elapsed_s: float) -> tuple[float, float]:
+        """(left, right) RPM to sweep counter-clockwise round `centre` on the spiral."""
+        x, y, theta = pose_xy_theta
         radius = self.radius_at(elapsed_s)
+        polar = math.atan2(y - centre[1], x - centre[0])
+        lead = LEAD_ANGLE_RAD if radius > self.spacing_m else math.pi / 2
+        tx = centre[0] + radius * math.cos(polar + lead)
+        ty = centre[1] + radius * math.sin(polar + lead)
+        distance = math.hypot(tx - x, ty - y)
         half = self.track_width_m / 2
-        inner = self.scan_rpm * (radius - half) / (radius + half)  # negative: spin
-        return inner, self.scan_rpm
+        if distance < 1e-3:
+            return -self.scan_rpm, self.scan_rpm  # at the target point: spin
+        alpha = math.atan2(ty - y, tx - x) - theta
+        alpha = math.atan2(math.sin(alpha), math.cos(alpha))
+        curvature = 2.0 * math.sin(alpha) / distance  # pure pursuit
+        # (v - w h, v + w h) with w = v k, scaled so the faster wheel runs at scan_rpm
+        left, right = 1.0 - curvature * half, 1.0 + curvature * half
+        scale = self.scan_rpm / max(abs(left), abs(right))
+        return left * scale, right * scale

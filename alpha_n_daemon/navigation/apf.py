@@ -35,7 +35,9 @@ class Vortex:
     side: int
 
 
-def attractive_force(points: np.ndarray, goal: np.ndarray, cfg: ApfConfig) -> np.ndarray:
+def attractive_force(
+    points: np.ndarray, goal: np.ndarray, cfg: ApfConfig
+) -> np.ndarray:
     """Pull towards the goal, (P, 2): quadratic well near it, constant magnitude further out."""
     diff = np.asarray(goal, dtype=float)[None, :] - points
     dist = np.hypot(diff[:, 0], diff[:, 1])
@@ -72,7 +74,9 @@ def repulsive_force(
         dx = px[None, :] - obstacles[:, 0:1]
         dy = py[None, :] - obstacles[:, 1:2]
         dist = np.sqrt(dx * dx + dy * dy)
-        mag = _khatib(dist - obstacles[:, 2:3] - robot_radius_m, cfg) / np.maximum(dist, 1e-12)
+        mag = _khatib(dist - obstacles[:, 2:3] - robot_radius_m, cfg) / np.maximum(
+            dist, 1e-12
+        )
         ux, uy = dx * mag, dy * mag  # push along the outward unit vector
         if vortex is not None and cfg.vortex_gain > 0.0:
             # Rotating the outward push by -90 deg (clockwise) for side +1 makes the field

@@ -6,9 +6,10 @@ robot_radius_m = 0.15
 safety_margin_m = 0.05
 max_speed_mps = 0.4
 [avoidance.weights]
-heading = 1.0
+heading = 0.6
+potential = 1.0
 [avoidance.apf]
-repulsion_gain = 0.05
+influence_distance_m = 0.5
 [avoidance.progress]
 window_s = 4.0
 [avoidance.recovery]
@@ -36,15 +37,19 @@ RecoveryBehaviour = Literal["wait", "rotate", "backup"]
 class DwaWeights(StrictModel):
     """`[avoidance.weights]`: how much each normalised DWA score term counts."""
 
-    heading: float = Field(default=0.6, ge=0.0, description="facing the waypoint at rollout end")
-    clearance: float = Field(default=0.5, ge=0.0, description="distance kept from obstacles/walls")
+    heading: float = Field(
+        default=0.6, ge=0.0, description="facing the waypoint at rollout end"
+    )
+    clearance: float = Field(
+        default=0.5, ge=0.0, description="distance kept from obstacles/walls"
+    )
     speed: float = Field(default=0.6, ge=0.0, description="forward speed")
     potential: float = Field(
         default=1.0, ge=0.0, description="alignment of the rollout with the APF force"
     )
 
     @model_validator(mode="after")
-    def _not_all_zero(self) -> "DwaWeights":
+    def _not_all_zero(self) -> DwaWeights:
         if self.heading + self.clearance + self.speed + self.potential <= 0.0:
             raise ValueError(
                 "[avoidance.weights]: all of heading, clearance, speed, potential are 0; "
@@ -56,18 +61,24 @@ class DwaWeights(StrictModel):
 class ApfConfig(StrictModel):
     """`[avoidance.apf]`: artificial potential field gains (Khatib-style repulsion)."""
 
-    attraction_gain: float = Field(default=1.0, gt=0.0, description="pull towards the waypoint")
+    attraction_gain: float = Field(
+        default=1.0, gt=0.0, description="pull towards the waypoint"
+    )
     attraction_saturation_m: float = Field(
         default=1.0,
         gt=0.0,
         description="quadratic well inside this distance of the waypoint, constant pull outside",
     )
-    repulsion_gain: float = Field(default=0.05, ge=0.0, description="push away from obstacles")
+    repulsion_gain: float = Field(
+        default=0.05, ge=0.0, description="push away from obstacles"
+    )
     influence_distance_m: float = Field(
-        default=0.8, gt=0.0, description="d0: no repulsion beyond this clearance"
+        default=0.5, gt=0.0, description="d0: no repulsion beyond this clearance"
     )
     min_distance_m: float = Field(
-        default=0.02, gt=0.0, description="clearance floor in 1/d terms (keeps the force finite)"
+        default=0.02,
+        gt=0.0,
+        description="clearance floor in 1/d terms (keeps the force finite)",
     )
     vortex_gain: float = Field(
         default=1.5,
@@ -76,7 +87,7 @@ class ApfConfig(StrictModel):
     )
 
     @model_validator(mode="after")
-    def _check(self) -> "ApfConfig":
+    def _check(self) -> ApfConfig:
         if self.min_distance_m >= self.influence_distance_m:
             raise ValueError(
                 f"[avoidance.apf] min_distance_m ({self.min_distance_m}) must be below "
@@ -92,17 +103,25 @@ class ProgressConfig(StrictModel):
         default=4.0, gt=0.0, description="no progress for this long triggers a recovery"
     )
     min_progress_m: float = Field(
-        default=0.1, gt=0.0, description="the waypoint must come this much closer per window"
+        default=0.1,
+        gt=0.0,
+        description="the waypoint must come this much closer per window",
     )
     oscillation_window_s: float = Field(default=3.0, gt=0.0)
     oscillation_flips: int = Field(
-        default=4, ge=2, description="turn-direction reversals within the window that count as oscillation"
+        default=4,
+        ge=2,
+        description="turn-direction reversals within the window that count as oscillation",
     )
     oscillation_min_yaw_rate_rps: float = Field(
-        default=0.3, gt=0.0, description="yaw rates below this are steering noise, not turns"
+        default=0.3,
+        gt=0.0,
+        description="yaw rates below this are steering noise, not turns",
     )
     turn_lock_s: float = Field(
-        default=2.0, gt=0.0, description="after an oscillation, keep one turn direction this long"
+        default=2.0,
+        gt=0.0,
+        description="after an oscillation, keep one turn direction this long",
     )
 
 
@@ -113,7 +132,9 @@ class RecoveryConfig(StrictModel):
     behaviour has used its retries the planner reports BLOCKED until reset.
     """
 
-    sequence: tuple[RecoveryBehaviour, ...] = Field(default=("wait", "rotate", "backup"))
+    sequence: tuple[RecoveryBehaviour, ...] = Field(
+        default=("wait", "rotate", "backup")
+    )
     wait_duration_s: float = Field(default=2.0, gt=0.0)
     wait_max_retries: int = Field(default=1, ge=0)
     rotate_duration_s: float = Field(default=2.0, gt=0.0)
@@ -123,14 +144,18 @@ class RecoveryConfig(StrictModel):
     backup_speed_mps: float = Field(default=0.1, gt=0.0)
     backup_max_retries: int = Field(default=1, ge=0)
     reset_after_progress_m: float = Field(
-        default=0.5, gt=0.0, description="this much progress after a recovery restores all retries"
+        default=0.5,
+        gt=0.0,
+        description="this much progress after a recovery restores all retries",
     )
 
     @field_validator("sequence")
     @classmethod
     def _unique(cls, seq: tuple[str, ...]) -> tuple[str, ...]:
         if len(set(seq)) != len(seq):
-            raise ValueError(f"[avoidance.recovery] sequence {list(seq)} names a behaviour twice")
+            raise ValueError(
+                f"[avoidance.recovery] sequence {list(seq)} names a behaviour twice"
+            )
         return seq
 
     def max_retries(self, behaviour: RecoveryBehaviour) -> int:
@@ -144,26 +169,45 @@ class RecoveryConfig(StrictModel):
 class ObstacleMemoryConfig(StrictModel):
     """`[avoidance.memory]`: the short-lived local obstacle memory."""
 
-    ttl_s: float = Field(default=3.0, gt=0.0, description="forget an obstacle not seen this long")
+    ttl_s: float = Field(
+        default=3.0, gt=0.0, description="forget an obstacle not seen this long"
+    )
     merge_distance_m: float = Field(
-        default=0.3, gt=0.0, description="a sighting this close to a remembered one updates it"
+        default=0.3,
+        gt=0.0,
+        description="a sighting this close (surface to surface) to where a remembered "
+        "obstacle should be updates it",
     )
     clear_when_seen_free: bool = Field(
-        default=True, description="drop remembered obstacles that the camera sees free again"
+        default=True,
+        description="drop remembered obstacles that the camera sees free again",
     )
     clear_misses: int = Field(
-        default=2, ge=1, description="consecutive in-view misses before an obstacle is dropped"
+        default=2,
+        ge=1,
+        description="consecutive in-view misses before an obstacle is dropped",
     )
     position_alpha: float = Field(
-        default=0.6, gt=0.0, le=1.0, description="alpha of the alpha-beta tracker: weight of a new sighting in the position"
+        default=0.6,
+        gt=0.0,
+        le=1.0,
+        description="weight of a new sighting against the predicted position",
     )
-    track_velocity: bool = Field(default=True, description="estimate obstacle velocity from sightings")
-    velocity_alpha: float = Field(
-        default=0.4, gt=0.0, le=1.0, description="beta of the alpha-beta tracker (velocity gain)"
+    track_velocity: bool = Field(
+        default=True, description="estimate obstacle velocity from sightings"
     )
-    max_speed_mps: float = Field(default=2.0, gt=0.0, description="velocity estimates are clipped here")
+    velocity_window_s: float = Field(
+        default=1.0,
+        gt=0.0,
+        description="velocity = slope of the sightings of this last window",
+    )
+    max_speed_mps: float = Field(
+        default=2.0, gt=0.0, description="velocity estimates are clipped here"
+    )
     velocity_deadband_mps: float = Field(
-        default=0.08, ge=0.0, description="speeds below this are detection jitter: reported as 0"
+        default=0.1,
+        ge=0.0,
+        description="speeds below this are detection jitter: reported as 0",
     )
     velocity_hold_s: float = Field(
         default=2.0,
@@ -175,28 +219,44 @@ class ObstacleMemoryConfig(StrictModel):
 class AvoidanceConfig(StrictModel):
     """`[avoidance]`: robot envelope, dynamic window, rollout, and the nested sections."""
 
-    robot_radius_m: float = Field(default=0.15, gt=0.0, description="radius of the robot's footprint")
+    robot_radius_m: float = Field(
+        default=0.15, gt=0.0, description="radius of the robot's footprint"
+    )
     safety_margin_m: float = Field(
         default=0.05, ge=0.0, description="extra gap kept to obstacles and walls"
     )
     max_speed_mps: float = Field(default=0.4, gt=0.0)
-    max_accel_mps2: float = Field(default=0.5, gt=0.0, description="also the braking deceleration")
+    max_accel_mps2: float = Field(
+        default=0.5, gt=0.0, description="also the braking deceleration"
+    )
     max_yaw_rate_rps: float = Field(default=1.5, gt=0.0)
     max_yaw_accel_rps2: float = Field(default=3.0, gt=0.0)
-    v_samples: int = Field(default=7, ge=2, description="linear speeds sampled in the window")
-    w_samples: int = Field(default=15, ge=3, description="yaw rates sampled in the window")
+    v_samples: int = Field(
+        default=7, ge=2, description="linear speeds sampled in the window"
+    )
+    w_samples: int = Field(
+        default=15, ge=3, description="yaw rates sampled in the window"
+    )
     horizon_s: float = Field(default=2.0, gt=0.0, description="rollout length")
     dt_s: float = Field(default=0.1, gt=0.0, description="rollout integration step")
-    control_period_s: float = Field(default=0.1, gt=0.0, description="time between planner steps")
+    control_period_s: float = Field(
+        default=0.1, gt=0.0, description="time between planner steps"
+    )
     arrival_tolerance_m: float = Field(
         default=0.12, gt=0.0, description="ARRIVED within this distance of the waypoint"
     )
     clearance_cap_m: float = Field(
         default=0.5, gt=0.0, description="clearance beyond this earns no more score"
     )
-    default_corridor_width_m: float = Field(default=1.2, gt=0.0)
+    default_corridor_width_m: float = Field(
+        default=1.2,
+        gt=0.0,
+        description="width of corridors the map gives none (FreeSpace.from_corridors)",
+    )
     commit_lookahead_m: float = Field(
-        default=2.5, gt=0.0, description="obstacles this far ahead on the way get a side committed"
+        default=2.5,
+        gt=0.0,
+        description="obstacles this far ahead on the way get a side committed",
     )
     side_switch_after_s: float = Field(
         default=1.5,
@@ -215,7 +275,9 @@ class AvoidanceConfig(StrictModel):
         description="give way to a person whose path crosses the robot's way within this time",
     )
     yield_buffer_m: float = Field(
-        default=0.15, ge=0.0, description="extra distance kept from a crossing person's path"
+        default=0.15,
+        ge=0.0,
+        description="extra distance kept from a crossing person's path",
     )
     weights: DwaWeights = Field(default_factory=DwaWeights)
     apf: ApfConfig = Field(default_factory=ApfConfig)
@@ -225,7 +287,7 @@ class AvoidanceConfig(StrictModel):
 
     @property
     def rollout_steps(self) -> int:
-        return int(round(self.horizon_s / self.dt_s))
+        return round(self.horizon_s / self.dt_s)
 
     @property
     def keep_out_m(self) -> float:
@@ -233,7 +295,7 @@ class AvoidanceConfig(StrictModel):
         return self.robot_radius_m + self.safety_margin_m
 
     @model_validator(mode="after")
-    def _check(self) -> "AvoidanceConfig":
+    def _check(self) -> AvoidanceConfig:
         steps = self.horizon_s / self.dt_s
         if steps < 1.0 - 1e-9:
             raise ValueError(

@@ -28,8 +28,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-import os
-_NOCONF = bool(os.environ.get("NAV_NOCONF"))
 
 from alpha_n_daemon.navigation.apf import Vortex, apf_force
 from alpha_n_daemon.navigation.config import AvoidanceConfig
@@ -61,6 +59,18 @@ class DriveLimit:
 
     track_width_m: float
     max_wheel_speed_mps: float
+
+    @classmethod
+    def from_wheels(
+        cls, wheel_diameter_m: float, track_width_m: float, max_wheel_rpm: float
+    ) -> DriveLimit:
+        """The limit of wheels of this diameter turning at most max_wheel_rpm."""
+        if wheel_diameter_m <= 0 or track_width_m <= 0 or max_wheel_rpm <= 0:
+            raise ValueError(
+                "DriveLimit.from_wheels: wheel_diameter_m, track_width_m and max_wheel_rpm "
+                f"must be > 0 (got {wheel_diameter_m}, {track_width_m}, {max_wheel_rpm})"
+            )
+        return cls(track_width_m, max_wheel_rpm / 60.0 * math.pi * wheel_diameter_m)
 
 
 @dataclass(frozen=True)
@@ -111,19 +121,29 @@ def dynamic_window(
     return DynamicWindow(v_lo, v_hi, w_lo, w_hi)
 
 
-def sample_window(win: DynamicWindow, cfg: AvoidanceConfig) -> tuple[np.ndarray, np.ndarray]:
+def sample_window(
+    win: DynamicWindow, cfg: AvoidanceConfig
+) -> tuple[np.ndarray, np.ndarray]:
     """A grid of (v, w) samples (K,) covering the window; includes w = 0 when reachable.
 
     Yaw rates are ordered by |w| so that exact score ties go to the straighter rollout.
     """
-    vs = np.unique(np.linspace(win.v_lo, win.v_hi, cfg.v_samples))
-    ws = np.linspace(win.w_lo, win.w_hi, cfg.w_samples)
-    if win.w_lo <= 0.0 <= win.w_hi:
-        ws = np.append(ws, 0.0)
-    ws = np.unique(ws)
-    ws = ws[np.lexsort((ws, np.abs(ws)))]
-    v_grid, w_grid = np.meshgrid(vs, ws, indexing="ij")
-    return v_grid.ravel(), w_grid.ravel()
+    vs = _grid(win.v_lo, win.v_hi, cfg.v_samples)
+    ws = _grid(win.w_lo, win.w_hi, cfg.w_samples)
+    if win.w_lo <= 0.0 <= win.w_hi and min(abs(w) for w in ws) > 1e-12:
+        ws.append(0.0)
+    ws.sort(key=lambda w: (abs(w), w))
+    v_arr = np.repeat(np.array(vs), len(ws))
+    w_arr = np.tile(np.array(ws), len(vs))
+    return v_arr, w_arr
+
+
+def _grid(lo: float, hi: float, n: int) -> list[float]:
+    """n evenly spaced values from lo to hi, or just [lo] when the range is empty."""
+    if hi - lo < 1e-12:
+        return [lo]
+    step = (hi - lo) / (n - 1)
+    return [lo + k * step for k in range(n)]
 
 
 def as_obstacles(obstacles: np.ndarray | None) -> np.ndarray:
@@ -148,7 +168,10 @@ def as_obstacles(obstacles: np.ndarray | None) -> np.ndarray:
 
 
 def clearance_at(
-    points: np.ndarray, t: np.ndarray | float, obstacles: np.ndarray, free_space: FreeSpace
+    points: np.ndarray,
+    t: np.ndarray | float,
+    obstacles: np.ndarray,
+    free_space: FreeSpace,
 ) -> np.ndarray:
     """Centre-to-nearest-surface distance at points (..., S, 2) at times t (S,) or scalar.
 
@@ -209,7 +232,9 @@ def evaluate(
     reaches = at_goal.any(axis=1)
     beyond = np.cumsum(at_goal, axis=1) > 1
     clear = np.where(beyond, np.inf, clear)
-    c0 = float(clearance_at(np.array([[x0, y0]]), np.zeros(1), obstacles, free_space)[0])
+    c0 = float(
+        clearance_at(np.array([[x0, y0]]), np.zeros(1), obstacles, free_space)[0]
+    )
     keep_out = cfg.keep_out_m
     bar = keep_out if c0 >= keep_out else c0 - 1e-3
 
@@ -253,7 +278,9 @@ def evaluate(
     heading = np.where(reaches, 1.0, heading)
 
     # measured from the keep-out distance: grazing the margin earns nothing
-    clearance = np.clip(min_clear - keep_out, 0.0, cfg.clearance_cap_m) / cfg.clearance_cap_m
+    clearance = (
+        np.clip(min_clear - keep_out, 0.0, cfg.clearance_cap_m) / cfg.clearance_cap_m
+    )
     speed_term = np.clip(v, 0.0, None) / cfg.max_speed_mps
 
     ends = np.stack([xe, ye], axis=1)
@@ -262,14 +289,23 @@ def evaluate(
         obs_end = obstacles.copy()
         obs_end[:, :2] += obstacles[:, 3:5] * t[-1]
     force = apf_force(
-        ends, np.array([gx, gy]), obs_end, free_space.walls, cfg.robot_radius_m, cfg.apf, vortex
+        ends,
+        np.array([gx, gy]),
+        obs_end,
+        free_space.walls,
+        cfg.robot_radius_m,
+        cfg.apf,
+        vortex,
     )
     fnorm = np.hypot(force[:, 0], force[:, 1])
-    cos = (force[:, 0] * np.cos(the) + force[:, 1] * np.sin(the)) / np.maximum(fnorm, 1e-12)
+    cos = (force[:, 0] * np.cos(the) + force[:, 1] * np.sin(the)) / np.maximum(
+        fnorm, 1e-12
+    )
     # Where attraction and repulsion (nearly) cancel, the field's direction is noise (an APF
     # local minimum): weigh the alignment by the force's strength relative to the full pull
     # so the term fades to neutral there and heading/speed decide.
-    confidence = 1.0 if _NOCONF else np.clip(fnorm / (cfg.apf.attraction_gain * cfg.apf.attraction_saturation_m), 0.0, 1.0)
+    full_pull = cfg.apf.attraction_gain * cfg.apf.attraction_saturation_m
+    confidence = np.clip(fnorm / full_pull, 0.0, 1.0)
     potential = np.where(fnorm > 1e-9, 0.5 * (1.0 + cos * confidence), 0.5)
     potential = np.where(reaches, 1.0, potential)  # past the goal the field points back
 

@@ -18,6 +18,7 @@ import time
 from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from itertools import pairwise
 from typing import Literal
 
 import numpy as np
@@ -41,7 +42,9 @@ class MovingObstacle:
 
     def position(self, t: float) -> tuple[float, float]:
         tau = min(max(t, self.t_start), self.t_stop) - self.t_start
-        return self.start[0] + self.velocity[0] * tau, self.start[1] + self.velocity[1] * tau
+        return self.start[0] + self.velocity[0] * tau, self.start[1] + self.velocity[
+            1
+        ] * tau
 
     def velocity_at(self, t: float) -> tuple[float, float]:
         return self.velocity if self.t_start <= t < self.t_stop else (0.0, 0.0)
@@ -53,7 +56,9 @@ class Scenario:
     corridors: tuple[CorridorSpec, ...]
     start: tuple[float, float, float]
     waypoints: tuple[tuple[float, float], ...]
-    static: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))  # (N, 3) x, y, r
+    static: np.ndarray = field(
+        default_factory=lambda: np.zeros((0, 3))
+    )  # (N, 3) x, y, r
     moving: tuple[MovingObstacle, ...] = ()
     time_limit_s: float = 60.0
 
@@ -62,7 +67,9 @@ class Scenario:
 
     def obstacles_at(self, t: float) -> np.ndarray:
         """True obstacles at time t as (N, 5) [x, y, r, vx, vy]."""
-        rows = [(x, y, r, 0.0, 0.0) for x, y, r in np.asarray(self.static).reshape(-1, 3)]
+        rows = [
+            (x, y, r, 0.0, 0.0) for x, y, r in np.asarray(self.static).reshape(-1, 3)
+        ]
         for m in self.moving:
             px, py = m.position(t)
             vx, vy = m.velocity_at(t)
@@ -82,7 +89,9 @@ class Camera:
 class RunResult:
     reached: bool
     contact: bool
-    min_clearance_m: float  # robot surface to nearest obstacle surface or wall, whole run
+    min_clearance_m: (
+        float  # robot surface to nearest obstacle surface or wall, whole run
+    )
     path_length_m: float
     time_s: float
     steps: int
@@ -92,7 +101,10 @@ class RunResult:
     max_dv: float  # largest per-step change of the commanded v (acceleration check)
     max_dw: float
     status_counts: Counter[PlannerStatus]
-    step_times_s: np.ndarray
+    step_times_s: np.ndarray  # wall-clock time of each planner step
+    step_cpu_s: (
+        np.ndarray
+    )  # CPU time of each step (immune to a busy machine's preemption)
     trajectory: np.ndarray  # (T, 6): t, x, y, heading, v, omega (commanded)
     statuses: list[PlannerStatus]
     committed_sides: list[int]
@@ -125,6 +137,7 @@ def run_scenario(
     sides: list[int] = []
     traj = []
     times = []
+    cpu = []  # CPU time of the step's thread: wall time minus preemption by other work
     first_blocked = None
     reached = contact = False
     max_dv = max_dw = 0.0
@@ -144,11 +157,18 @@ def run_scenario(
         else:
             obstacles = truth
         last = wp_i == len(scenario.waypoints) - 1
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         out = planner.step(
-            pose, (v, w), scenario.waypoints[wp_i], obstacles, space, t, stop_at_waypoint=last
+            pose,
+            (v, w),
+            scenario.waypoints[wp_i],
+            obstacles,
+            space,
+            t,
+            stop_at_waypoint=last,
         )
         times.append(time.perf_counter() - t0)
+        cpu.append(time.thread_time() - c0)
         steps += 1
         statuses.append(out.status)
         sides.append(planner.committed_side)
@@ -162,7 +182,12 @@ def run_scenario(
                 reached = True
                 break
             wp_i += 1
-        if stop_when_exhausted and planner.exhausted and abs(out.v) < 1e-9 and abs(out.omega) < 1e-9:
+        if (
+            stop_when_exhausted
+            and planner.exhausted
+            and abs(out.v) < 1e-9
+            and abs(out.omega) < 1e-9
+        ):
             break
         v, w = out.v, out.omega
         new_pose = integrate_pose(pose, v, w, T)
@@ -183,6 +208,7 @@ def run_scenario(
         max_dw=max_dw,
         status_counts=Counter(statuses),
         step_times_s=np.array(times),
+        step_cpu_s=np.array(cpu),
         trajectory=np.array(traj).reshape(-1, 6),
         statuses=statuses,
         committed_sides=sides,
@@ -195,7 +221,11 @@ def _true_clearance(
     p = np.array([[pose[0], pose[1]]])
     c = float(space.clearance(p)[0]) - robot_radius
     if len(truth):
-        d = np.hypot(truth[:, 0] - pose[0], truth[:, 1] - pose[1]) - truth[:, 2] - robot_radius
+        d = (
+            np.hypot(truth[:, 0] - pose[0], truth[:, 1] - pose[1])
+            - truth[:, 2]
+            - robot_radius
+        )
         c = min(c, float(d.min()))
     return c
 
@@ -210,7 +240,11 @@ def _camera_view(pose: Sequence[float], truth: np.ndarray, cam: Camera) -> np.nd
     half = np.arcsin(np.clip(truth[:, 2] / np.maximum(rng, 1e-9), 0.0, 1.0))
     out = []
     for i in np.flatnonzero(vis):
-        nearer = vis & (rng < rng[i] - truth[i, 2]) & (np.abs(wrap_angle(brg - brg[i])) < half)
+        nearer = (
+            vis
+            & (rng < rng[i] - truth[i, 2])
+            & (np.abs(wrap_angle(brg - brg[i])) < half)
+        )
         if not nearer.any():
             out.append(truth[i, :3])
     return np.array(out).reshape(-1, 3)
@@ -242,10 +276,10 @@ def cluttered_route(
     for k in range(legs):
         x, y = nodes[-1]
         nodes.append((x + leg_length_m, y) if k % 2 == 0 else (x, y + leg_length_m))
-    corridors = tuple(CorridorSpec(a, b, width_m) for a, b in zip(nodes[:-1], nodes[1:]))
+    corridors = tuple(CorridorSpec(a, b, width_m) for a, b in pairwise(nodes))
     boxes = []
     half = 0.5 * width_m
-    for a, b in zip(nodes[:-1], nodes[1:]):
+    for a, b in pairwise(nodes):
         if not with_obstacles:
             break
         ax, ay = a
@@ -277,8 +311,11 @@ def cluttered_route(
 
 
 def straight_corridor(
-    length_m: float = 10.0, width_m: float = 1.2, static: Sequence[tuple[float, float, float]] = (),
-    moving: Sequence[MovingObstacle] = (), time_limit_s: float = 80.0,
+    length_m: float = 10.0,
+    width_m: float = 1.2,
+    static: Sequence[tuple[float, float, float]] = (),
+    moving: Sequence[MovingObstacle] = (),
+    time_limit_s: float = 80.0,
 ) -> Scenario:
     """An east-going corridor from (0, 0) to (length, 0) with the given obstacles."""
     return Scenario(

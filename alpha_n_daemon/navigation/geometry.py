@@ -18,6 +18,7 @@ from __future__ import annotations
 
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 
@@ -33,12 +34,16 @@ class CorridorSpec:
     width_m: float
 
 
-CorridorLike = CorridorSpec | tuple[Sequence[float], Sequence[float]] | tuple[
-    Sequence[float], Sequence[float], float
-]
+CorridorLike = (
+    CorridorSpec
+    | tuple[Sequence[float], Sequence[float]]
+    | tuple[Sequence[float], Sequence[float], float]
+)
 
 
-def point_segment_offsets(points: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+def point_segment_offsets(
+    points: np.ndarray, a: np.ndarray, b: np.ndarray
+) -> np.ndarray:
     """Vectors from the nearest point of each segment to each point: shape (P, M, 2).
 
     points (P, 2); segments from a[m] to b[m], each (M, 2). Degenerate segments (a == b)
@@ -49,7 +54,9 @@ def point_segment_offsets(points: np.ndarray, a: np.ndarray, b: np.ndarray) -> n
     return np.stack([dx.T, dy.T], axis=-1)
 
 
-def point_segment_distances(points: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+def point_segment_distances(
+    points: np.ndarray, a: np.ndarray, b: np.ndarray
+) -> np.ndarray:
     """Euclidean distance from each point (P, 2) to each segment a[m]-b[m]: shape (P, M)."""
     pts = np.asarray(points, dtype=float).reshape(-1, 2)
     dx, dy = segment_offsets_mp(pts[:, 0], pts[:, 1], a, b)
@@ -101,21 +108,26 @@ class FreeSpace:
         self.half_widths = np.asarray(half_widths, dtype=float).reshape(-1)
         n = len(self.centers)
         if not (len(self.axes) == len(self.half_lengths) == len(self.half_widths) == n):
-            raise ValueError("FreeSpace: centers, axes, half_lengths, half_widths differ in length")
+            raise ValueError(
+                "FreeSpace: centers, axes, half_lengths, half_widths differ in length"
+            )
         self.normals = np.stack([-self.axes[:, 1], self.axes[:, 0]], axis=1)
         self.bounded = bounded
         if walls is None:
-            walls = _union_boundary(self.centers, self.axes, self.half_lengths, self.half_widths)
+            walls = _union_boundary(
+                self.centers, self.axes, self.half_lengths, self.half_widths
+            )
         self.walls = np.asarray(walls, dtype=float).reshape(-1, 2, 2)
         self._wa = np.ascontiguousarray(self.walls[:, 0, :])
         self._wb = np.ascontiguousarray(self.walls[:, 1, :])
+        self._reach = np.hypot(self.half_lengths, self.half_widths)  # centre to corner
 
     # ------------------------------------------------------------------ construction
 
     @classmethod
     def from_corridors(
         cls, corridors: Iterable[CorridorLike], default_width_m: float = 1.2
-    ) -> "FreeSpace":
+    ) -> FreeSpace:
         """Free space of the given corridors (centre line end points + width)."""
         centers, axes, hl, hw = [], [], [], []
         for i, c in enumerate(corridors):
@@ -124,11 +136,17 @@ class FreeSpace:
             b = np.asarray(spec.b, dtype=float)
             length = float(np.hypot(*(b - a)))
             if not np.all(np.isfinite(np.concatenate([a, b]))):
-                raise ValueError(f"corridor {i}: end points must be finite, got {spec.a}, {spec.b}")
+                raise ValueError(
+                    f"corridor {i}: end points must be finite, got {spec.a}, {spec.b}"
+                )
             if length < 1e-6:
-                raise ValueError(f"corridor {i}: end points {spec.a} and {spec.b} coincide")
+                raise ValueError(
+                    f"corridor {i}: end points {spec.a} and {spec.b} coincide"
+                )
             if not spec.width_m > 0.0:
-                raise ValueError(f"corridor {i}: width_m must be > 0, got {spec.width_m}")
+                raise ValueError(
+                    f"corridor {i}: width_m must be > 0, got {spec.width_m}"
+                )
             centers.append(0.5 * (a + b))
             axes.append((b - a) / length)
             half_w = 0.5 * spec.width_m
@@ -139,14 +157,18 @@ class FreeSpace:
         return cls(np.array(centers), np.array(axes), np.array(hl), np.array(hw))
 
     @classmethod
-    def unbounded(cls) -> "FreeSpace":
+    def unbounded(cls) -> FreeSpace:
         """Open space: every point is free, there are no walls."""
         empty = np.zeros((0, 2))
-        return cls(empty, empty, np.zeros(0), np.zeros(0), np.zeros((0, 2, 2)), bounded=False)
+        return cls(
+            empty, empty, np.zeros(0), np.zeros(0), np.zeros((0, 2, 2)), bounded=False
+        )
 
     # ------------------------------------------------------------------ queries
 
-    def _local_coords(self, px: np.ndarray, py: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _local_coords(
+        self, px: np.ndarray, py: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Coordinates along each rectangle's axis and normal, laid out (R, P)."""
         dx = px[None, :] - self.centers[:, 0:1]
         dy = py[None, :] - self.centers[:, 1:2]
@@ -163,7 +185,9 @@ class FreeSpace:
         if len(self.centers) == 0:
             return np.zeros(shape, dtype=bool)
         flat = pts.reshape(-1, 2)
-        s, q = self._local_coords(np.ascontiguousarray(flat[:, 0]), np.ascontiguousarray(flat[:, 1]))
+        s, q = self._local_coords(
+            np.ascontiguousarray(flat[:, 0]), np.ascontiguousarray(flat[:, 1])
+        )
         inside = (np.abs(s) <= self.half_lengths[:, None] + _EPS) & (
             np.abs(q) <= self.half_widths[:, None] + _EPS
         )
@@ -187,31 +211,38 @@ class FreeSpace:
             return dist
         return np.where(self.contains(points), dist, -dist)
 
-    def local(self, center: Sequence[float], radius: float) -> "FreeSpace":
+    def local(self, center: Sequence[float], radius: float) -> FreeSpace:
         """The part of this free space that matters within `radius` of `center`.
 
         Keeps every rectangle and wall segment that comes within `radius`; queries at points
         inside that disc give the same answers as on the whole map for any distance up to
-        the distance to the disc's edge.
+        the distance to the disc's edge. Cheap (no wall recomputation): meant to be called
+        every control period around the robot.
         """
-        c = np.asarray(center, dtype=float).reshape(1, 2)
-        if len(self.centers):
-            reach = np.hypot(self.half_lengths, self.half_widths)
-            keep_r = np.hypot(*(self.centers - c).T) <= radius + reach
-        else:
-            keep_r = np.zeros(0, dtype=bool)
+        cx, cy = float(center[0]), float(center[1])
+        keep_r = (
+            np.hypot(self.centers[:, 0] - cx, self.centers[:, 1] - cy)
+            <= radius + self._reach
+        )
         if len(self.walls):
-            keep_w = point_segment_distances(c, self._wa, self._wb)[0] <= radius
+            dx, dy = segment_offsets_mp(
+                np.array([cx]), np.array([cy]), self._wa, self._wb
+            )
+            keep_w = (dx[:, 0] ** 2 + dy[:, 0] ** 2) <= radius * radius
         else:
             keep_w = np.zeros(0, dtype=bool)
-        return FreeSpace(
-            self.centers[keep_r],
-            self.axes[keep_r],
-            self.half_lengths[keep_r],
-            self.half_widths[keep_r],
-            self.walls[keep_w],
-            bounded=self.bounded,
-        )
+        sub = object.__new__(FreeSpace)
+        sub.centers = self.centers[keep_r]
+        sub.axes = self.axes[keep_r]
+        sub.normals = self.normals[keep_r]
+        sub.half_lengths = self.half_lengths[keep_r]
+        sub.half_widths = self.half_widths[keep_r]
+        sub._reach = self._reach[keep_r]
+        sub.bounded = self.bounded
+        sub.walls = self.walls[keep_w]
+        sub._wa = self._wa[keep_w]
+        sub._wb = self._wb[keep_w]
+        return sub
 
     def rectangle_corners(self) -> np.ndarray:
         """Corners of each rectangle, (R, 4, 2), counter-clockwise (for plots and tests)."""
@@ -221,21 +252,55 @@ class FreeSpace:
         return np.stack([c - u - n, c + u - n, c + u + n, c - u + n], axis=1)
 
 
+class _CorridorArc(Protocol):
+    from_id: str
+    to_id: str
+    width_m: float
+
+
+class FloorMapLike(Protocol):
+    """What `free_space_from_floor_map` needs of planning.floor_map.FloorMap."""
+
+    def corridors(self) -> Sequence[_CorridorArc]: ...
+
+    def position_m(self, node_id: str) -> tuple[float, float]: ...
+
+
+def free_space_from_floor_map(floor_map: FloorMapLike) -> FreeSpace:
+    """The free space of a route-planning floor map: one rectangle per physical corridor,
+    centre line between the two nodes' map positions, the corridor's width."""
+    return FreeSpace.from_corridors(
+        CorridorSpec(
+            floor_map.position_m(c.from_id), floor_map.position_m(c.to_id), c.width_m
+        )
+        for c in floor_map.corridors()
+    )
+
+
 def _as_spec(c: CorridorLike, default_width_m: float) -> CorridorSpec:
     if isinstance(c, CorridorSpec):
         return c
     if len(c) == 2:
         a, b = c  # type: ignore[misc]
-        return CorridorSpec((float(a[0]), float(a[1])), (float(b[0]), float(b[1])), default_width_m)
+        return CorridorSpec(
+            (float(a[0]), float(a[1])), (float(b[0]), float(b[1])), default_width_m
+        )
     if len(c) == 3:
         a, b, w = c  # type: ignore[misc]
-        return CorridorSpec((float(a[0]), float(a[1])), (float(b[0]), float(b[1])), float(w))
+        return CorridorSpec(
+            (float(a[0]), float(a[1])), (float(b[0]), float(b[1])), float(w)
+        )
     raise ValueError(f"corridor {c!r}: expected (a, b) or (a, b, width_m)")
 
 
 def _interior_interval(
-    p0: np.ndarray, d: np.ndarray, center: np.ndarray, axis: np.ndarray, normal: np.ndarray,
-    half_l: float, half_w: float,
+    p0: np.ndarray,
+    d: np.ndarray,
+    center: np.ndarray,
+    axis: np.ndarray,
+    normal: np.ndarray,
+    half_l: float,
+    half_w: float,
 ) -> tuple[float, float] | None:
     """Parameters t in [0, 1] where p0 + t d is strictly inside the rectangle (Liang-Barsky)."""
     lo, hi = 0.0, 1.0
@@ -258,7 +323,10 @@ def _interior_interval(
 
 
 def _union_boundary(
-    centers: np.ndarray, axes: np.ndarray, half_lengths: np.ndarray, half_widths: np.ndarray
+    centers: np.ndarray,
+    axes: np.ndarray,
+    half_lengths: np.ndarray,
+    half_widths: np.ndarray,
 ) -> np.ndarray:
     """Wall segments (W, 2, 2): the parts of rectangle edges not inside another rectangle."""
     n = len(centers)
@@ -281,7 +349,13 @@ def _union_boundary(
             covered = []
             for j in others:
                 iv = _interior_interval(
-                    p0, d, centers[j], axes[j], normals[j], half_lengths[j], half_widths[j]
+                    p0,
+                    d,
+                    centers[j],
+                    axes[j],
+                    normals[j],
+                    half_lengths[j],
+                    half_widths[j],
                 )
                 if iv is not None:
                     covered.append(iv)

@@ -5,22 +5,29 @@ Layers, in the order `step` applies them:
 1. arrival: within `arrival_tolerance_m` of the waypoint -> ARRIVED (braking);
 2. a running recovery behaviour (wait / rotate in place / back up) -> RECOVERING;
 3. progress watch: the waypoint has not come `min_progress_m` closer for `window_s` ->
-   start the next recovery behaviour that has retries left; none left -> BLOCKED, and the
-   planner stays BLOCKED (braking to a stop) until `reset()` or a new waypoint;
-4. side commitment: the first static obstacle in the way gets a side (the one with a gap the
-   robot fits through; else the one needing less detour; a tie goes left) chosen once, kept
-   until the obstacle is passed, and switched only after the chosen side has had no
-   admissible rollout for `side_switch_after_s`. It becomes a DWA filter and an APF vortex,
-   so a centred obstacle cannot trap the robot in the symmetric (v, omega) = (0, 0) minimum
-   and the robot does not swing between the two sides;
-5. oscillation watch: `oscillation_flips` reversals of the turn direction within
+   start the next recovery behaviour that has retries left (and flip a committed side: it
+   did not work); none left -> BLOCKED, and the planner stays BLOCKED (braking to a stop)
+   until `reset()` or a new waypoint;
+4. side commitment: the nearest static obstacle in the way gets a side (the one with a gap
+   the robot fits through; else the one needing less detour; a tie goes left), chosen once
+   and kept until the obstacle is passed; switched only after the chosen side has had no
+   admissible rollout for `side_switch_after_s`, or after a stall. It becomes a DWA filter
+   and an APF vortex, so a centred obstacle cannot trap the robot in the symmetric
+   (v, omega) = (0, 0) minimum and the robot does not swing between the two sides;
+5. way blocked: when that obstacle leaves no gap on either side (walls and other obstacles
+   counted), the robot stops `blocked_stop_distance_m` short of it and reports BLOCKED for as
+   long as that holds; it drives on by itself if the way opens (people step aside);
+6. oscillation watch: `oscillation_flips` reversals of the turn direction within
    `oscillation_window_s` lock the turn direction for `turn_lock_s`;
-6. DWA + APF (`dwa.evaluate`): DRIVING with the best admissible command, or BLOCKED
-   (braking) for this step when no rollout is admissible. The executor times how long
-   BLOCKED lasts to decide on re-planning.
+7. yielding (`yielding.py`): the speed is capped to stop before the strip a crossing person
+   will sweep; with `stop_at_waypoint`, also to stop at the waypoint;
+8. DWA + APF (`dwa.evaluate`): DRIVING with the best admissible command, or BLOCKED
+   (braking) for this step when no rollout is admissible.
 
-Every command respects the acceleration limits from the velocity passed in. No randomness,
-no clock reads: `t` is the caller's clock, so the same inputs give the same outputs.
+The executor times how long BLOCKED lasts to decide on re-planning, and calls `reset()`
+when it re-plans. Every command respects the acceleration limits from the velocity passed
+in. No randomness, no clock reads: `t` is the caller's clock, so the same inputs give the
+same outputs.
 """
 
 from __future__ import annotations
@@ -87,7 +94,10 @@ class LocalPlanner:
     """Improved DWA + APF local planner with recovery; see the module docstring."""
 
     def __init__(
-        self, cfg: AvoidanceConfig | None = None, *, drive_limit: DriveLimit | None = None
+        self,
+        cfg: AvoidanceConfig | None = None,
+        *,
+        drive_limit: DriveLimit | None = None,
     ) -> None:
         self.cfg = cfg or AvoidanceConfig()
         self.drive_limit = drive_limit
@@ -110,6 +120,7 @@ class LocalPlanner:
         self._turns: deque[tuple[float, int]] = deque()
         self._turn_lock = 0
         self._turn_lock_until = -math.inf
+        self._way_blocked = False
 
     @property
     def committed_side(self) -> int:
@@ -153,7 +164,10 @@ class LocalPlanner:
         obs = as_obstacles(obstacles)
         space = free_space if free_space is not None else FreeSpace.unbounded()
 
-        if self._waypoint is None or math.hypot(gx - self._waypoint[0], gy - self._waypoint[1]) > 1e-3:
+        if (
+            self._waypoint is None
+            or math.hypot(gx - self._waypoint[0], gy - self._waypoint[1]) > 1e-3
+        ):
             self._new_waypoint((gx, gy), t)
         d = math.hypot(gx - x, gy - y)
 
@@ -165,19 +179,22 @@ class LocalPlanner:
             self._anchor_d, self._anchor_t = d, t
             return self._brake(v0, w0, PlannerStatus.ARRIVED, "within tolerance")
 
-        # Crop the world: `local` is what a rollout (and the APF at its end) can touch,
-        # `wide` adds what the side choice probes around obstacles further ahead.
+        # Crop the world to what a rollout (and the APF at its end) can touch; obstacles
+        # also as far ahead as the side commitment looks.
         roll_reach = (
             cfg.max_speed_mps * cfg.horizon_s
             + max(cfg.apf.influence_distance_m, cfg.clearance_cap_m)
             + cfg.keep_out_m
         )
-        wide_reach = max(roll_reach, cfg.commit_lookahead_m + 2.0 * cfg.keep_out_m + 0.8)
+        wide_reach = max(
+            roll_reach, cfg.commit_lookahead_m + 2.0 * cfg.keep_out_m + 0.8
+        )
         local = space.local((x, y), roll_reach)
-        wide = space.local((x, y), wide_reach)
         if len(obs):
             moved = np.hypot(obs[:, 3], obs[:, 4]) * cfg.horizon_s
-            near = np.hypot(obs[:, 0] - x, obs[:, 1] - y) - obs[:, 2] - moved <= wide_reach
+            near = (
+                np.hypot(obs[:, 0] - x, obs[:, 1] - y) - obs[:, 2] - moved <= wide_reach
+            )
             obs = obs[near]
 
         if self._recovery is not None:
@@ -207,11 +224,16 @@ class LocalPlanner:
                     return out
             else:
                 self._exhausted = True
-                return self._brake(v0, w0, PlannerStatus.BLOCKED, "recoveries exhausted")
+                return self._brake(
+                    v0, w0, PlannerStatus.BLOCKED, "recoveries exhausted"
+                )
 
         # side commitment and turn lock
-        blocker = self._update_commit((x, y), (gx, gy), obs, wide, t)
-        if blocker is not None and self._blocker_close((x, y), (v0, w0), obs[blocker]):
+        blocked = (
+            self._update_commit((x, y), (v0, w0), (gx, gy), obs, space, t) is not None
+        )
+        self._way_blocked = blocked
+        if blocked:
             # Nothing to try: stop short of it and say so; the executor times this to
             # re-plan, and driving resumes by itself if the way opens (a person steps aside).
             self._anchor_t = t
@@ -226,7 +248,9 @@ class LocalPlanner:
 
         v_cap = yield_speed_cap((x, y), (gx, gy), obs, cfg)
         if stop_at_waypoint:
-            stop = math.sqrt(2.0 * cfg.max_accel_mps2 * max(d - 0.5 * cfg.arrival_tolerance_m, 0.0))
+            stop = math.sqrt(
+                2.0 * cfg.max_accel_mps2 * max(d - 0.5 * cfg.arrival_tolerance_m, 0.0)
+            )
             v_cap = stop if v_cap is None else min(v_cap, stop)
         res = evaluate(
             (x, y, th),
@@ -244,7 +268,9 @@ class LocalPlanner:
         self.last_result = res
         self._watch_side(res, t)
         if not res.found:
-            return PlannerOutput(res.v, res.w, PlannerStatus.BLOCKED, "no admissible rollout")
+            return PlannerOutput(
+                res.v, res.w, PlannerStatus.BLOCKED, "no admissible rollout"
+            )
         self._watch_turns(res.w, t)
         return PlannerOutput(res.v, res.w, PlannerStatus.DRIVING)
 
@@ -255,7 +281,9 @@ class LocalPlanner:
         self._waypoint = wp
         self._anchor_t = t
 
-    def _brake(self, v0: float, w0: float, status: PlannerStatus, reason: str) -> PlannerOutput:
+    def _brake(
+        self, v0: float, w0: float, status: PlannerStatus, reason: str
+    ) -> PlannerOutput:
         T = self.cfg.control_period_s
         return PlannerOutput(
             ramp(v0, 0.0, self.cfg.max_accel_mps2 * T),
@@ -283,17 +311,25 @@ class LocalPlanner:
             if self._used[behaviour] >= rec_cfg.max_retries(behaviour):
                 continue
             self._used[behaviour] += 1
-            if behaviour == "backup" and not self._backup_clear(pose, obs, space, rec_cfg.backup_distance_m):
+            if behaviour == "backup" and not self._backup_clear(
+                pose, obs, space, rec_cfg.backup_distance_m
+            ):
                 continue  # the way back is not free: this try is spent, go to the next
             self._next_behaviour = idx + 1
             self._recovery = _Recovery(
-                behaviour, t, (pose[0], pose[1]), self._rotate_direction(pose, goal, obs, space)
+                behaviour,
+                t,
+                (pose[0], pose[1]),
+                self._rotate_direction(pose, goal, obs, space),
             )
             return True
         return False
 
     def _rotate_direction(
-        self, pose: tuple[float, float, float], goal: tuple[float, float], obs: np.ndarray,
+        self,
+        pose: tuple[float, float, float],
+        goal: tuple[float, float],
+        obs: np.ndarray,
         space: FreeSpace,
     ) -> float:
         """Turn towards the committed side, else towards the APF force, else the goal."""
@@ -301,7 +337,11 @@ class LocalPlanner:
             return float(self._commit.side)
         x, y, th = pose
         f = apf_force(
-            np.array([[x, y]]), np.array(goal), obs, space.walls, self.cfg.robot_radius_m,
+            np.array([[x, y]]),
+            np.array(goal),
+            obs,
+            space.walls,
+            self.cfg.robot_radius_m,
             self.cfg.apf,
         )[0]
         err = wrap_angle(math.atan2(f[1], f[0]) - th)
@@ -310,12 +350,16 @@ class LocalPlanner:
         return 1.0 if err >= 0.0 else -1.0
 
     def _backup_clear(
-        self, pose: tuple[float, float, float], obs: np.ndarray, space: FreeSpace, dist: float
+        self,
+        pose: tuple[float, float, float],
+        obs: np.ndarray,
+        space: FreeSpace,
+        dist: float,
     ) -> bool:
         """True when backing straight up by `dist` keeps the keep-out distance (or does not
         make an already-too-small clearance worse)."""
         x, y, th = pose
-        s = np.linspace(0.0, dist, max(2, int(math.ceil(dist / 0.02)) + 1))
+        s = np.linspace(0.0, dist, max(2, math.ceil(dist / 0.02) + 1))
         pts = np.stack([x - s * math.cos(th), y - s * math.sin(th)], axis=1)
         speed = self.cfg.recovery.backup_speed_mps
         clear = clearance_at(pts[None, :, :], s / speed, obs, space)[0]
@@ -342,28 +386,33 @@ class LocalPlanner:
         reason = f"recovery: {rec.behaviour}"
         if rec.behaviour == "wait":
             if elapsed >= rc.wait_duration_s:
-                return self._finish_recovery()
-            return PlannerOutput(ramp(v0, 0.0, dv), ramp(w0, 0.0, dw), PlannerStatus.RECOVERING, reason)
+                self._recovery = None  # over: the caller drives on
+                return None
+            return PlannerOutput(
+                ramp(v0, 0.0, dv), ramp(w0, 0.0, dw), PlannerStatus.RECOVERING, reason
+            )
         if rec.behaviour == "rotate":
             if elapsed >= rc.rotate_duration_s:
-                return self._finish_recovery()
+                self._recovery = None  # over: the caller drives on
+                return None
             w = ramp(w0, rec.direction * rc.rotate_yaw_rate_rps, dw)
             return PlannerOutput(ramp(v0, 0.0, dv), w, PlannerStatus.RECOVERING, reason)
         # backup
         moved = math.hypot(pose[0] - rec.start_xy[0], pose[1] - rec.start_xy[1])
         overtime = elapsed >= 2.0 * rc.backup_distance_m / rc.backup_speed_mps + 1.0
         if moved >= rc.backup_distance_m or overtime:
-            return self._finish_recovery()
+            self._recovery = None  # over: the caller drives on
+            return None
         look = max(0.05, rc.backup_speed_mps * 0.5)
         if not self._backup_clear(pose, obs, space, look):
-            return self._finish_recovery()
+            self._recovery = None  # over: the caller drives on
+            return None
         return PlannerOutput(
-            ramp(v0, -rc.backup_speed_mps, dv), ramp(w0, 0.0, dw), PlannerStatus.RECOVERING, reason
+            ramp(v0, -rc.backup_speed_mps, dv),
+            ramp(w0, 0.0, dw),
+            PlannerStatus.RECOVERING,
+            reason,
         )
-
-    def _finish_recovery(self) -> None:
-        self._recovery = None
-        return None
 
     # ---- side commitment
 
@@ -376,11 +425,16 @@ class LocalPlanner:
         return i if d[i] <= 0.3 + commit.radius else None
 
     def _update_commit(
-        self, p: tuple[float, float], g: tuple[float, float], obs: np.ndarray, space: FreeSpace,
+        self,
+        p: tuple[float, float],
+        vel: tuple[float, float],
+        g: tuple[float, float],
+        obs: np.ndarray,
+        space: FreeSpace,
         t: float,
     ) -> int | None:
-        """Keep, release or make the side commitment; returns the index of the obstacle that
-        blocks the way fully, or None.
+        """Keep, release or make the side commitment; returns the index of an obstacle that
+        blocks the way fully and is close (see `_blocker_close`), or None.
 
         Fully blocked: the nearest static obstacle on the straight way to the waypoint has
         no gap the robot fits through on either side (walls and other obstacles counted).
@@ -411,7 +465,9 @@ class LocalPlanner:
         if not len(obs):
             return None
         along = (obs[:, 0] - px) * ux + (obs[:, 1] - py) * uy
-        lateral = (obs[:, 0] - px) * uy - (obs[:, 1] - py) * ux  # > 0: obstacle right of the way
+        lateral = (obs[:, 0] - px) * uy - (
+            obs[:, 1] - py
+        ) * ux  # > 0: obstacle right of the way
         blocking = (
             static
             & (along > 0.0)
@@ -423,12 +479,16 @@ class LocalPlanner:
         cand = np.flatnonzero(blocking)
         surface = np.hypot(obs[cand, 0] - px, obs[cand, 1] - py) - obs[cand, 2]
         i = int(cand[np.argmin(surface)])
+        close = self._blocker_close(p, vel, obs[i])
+        if self._commit is not None and not close:
+            return None  # the gaps are not needed: skip probing them
         gaps = self._gaps(i, (ux, uy), obs, space)
-        need = 2.0 * cfg.keep_out_m
         if self._commit is None:
             side = self._choose_side(gaps, float(lateral[i]))
-            self._commit = _Commit((float(obs[i, 0]), float(obs[i, 1])), float(obs[i, 2]), side, t)
-        return i if max(gaps.values()) < need else None
+            self._commit = _Commit(
+                (float(obs[i, 0]), float(obs[i, 1])), float(obs[i, 2]), side, t
+            )
+        return i if close and max(gaps.values()) < 2.0 * cfg.keep_out_m else None
 
     def _gaps(
         self, i: int, u: tuple[float, float], obs: np.ndarray, space: FreeSpace
@@ -439,20 +499,27 @@ class LocalPlanner:
         ox, oy, r = obs[i, 0], obs[i, 1], obs[i, 2]
         nx, ny = -u[1], u[0]  # left normal of the way
         s = np.arange(0.0, 2.0 * cfg.keep_out_m + 0.6, 0.025)
+        space = space.local((ox, oy), r + s[-1] + 0.05)  # the probes reach no further
         others = np.delete(obs, i, axis=0)
         gaps = {}
         for side in (1, -1):
             pts = np.stack([ox + side * nx * (r + s), oy + side * ny * (r + s)], axis=1)
             free = space.clearance(pts) > 0.0
             if len(others):
-                d = np.hypot(
-                    pts[:, 0, None] - others[None, :, 0], pts[:, 1, None] - others[None, :, 1]
-                ) - others[None, :, 2]
+                d = (
+                    np.hypot(
+                        pts[:, 0, None] - others[None, :, 0],
+                        pts[:, 1, None] - others[None, :, 1],
+                    )
+                    - others[None, :, 2]
+                )
                 free &= (d > 0.0).all(axis=1)
             blocked = np.flatnonzero(~free)
             # the last free probe, so the probe's resolution never makes a gap look wider
-            gaps[side] = float(s[blocked[0] - 1]) if len(blocked) and blocked[0] > 0 else (
-                0.0 if len(blocked) else float(s[-1])
+            gaps[side] = (
+                float(s[blocked[0] - 1])
+                if len(blocked) and blocked[0] > 0
+                else (0.0 if len(blocked) else float(s[-1]))
             )
         return gaps
 
@@ -461,10 +528,19 @@ class LocalPlanner:
     ) -> bool:
         """True once the blocking obstacle is within braking distance plus
         `blocked_stop_distance_m` of the robot's keep-out distance."""
-        gap = math.hypot(blocker[0] - p[0], blocker[1] - p[1]) - blocker[2] - self.cfg.keep_out_m
+        gap = (
+            math.hypot(blocker[0] - p[0], blocker[1] - p[1])
+            - blocker[2]
+            - self.cfg.keep_out_m
+        )
         v = max(vel[0], 0.0)
-        braking = v * v / (2.0 * self.cfg.max_accel_mps2) + v * self.cfg.control_period_s
-        return gap <= braking + self.cfg.blocked_stop_distance_m
+        braking = (
+            v * v / (2.0 * self.cfg.max_accel_mps2) + v * self.cfg.control_period_s
+        )
+        # once stopped for it, stay stopped: without the hysteresis, braking shrinks the
+        # braking distance, the blocker stops counting as close, the robot creeps on...
+        hysteresis = 0.3 if self._way_blocked else 0.0
+        return gap <= braking + self.cfg.blocked_stop_distance_m + hysteresis
 
     def _choose_side(self, gaps: dict[int, float], lateral: float) -> int:
         """+1: pass with the obstacle on the robot's right (go left), -1: the other side.

@@ -5,9 +5,9 @@ needs the obstacles it saw a moment ago: a box the robot is driving past leaves 
 view long before it is behind the robot. The memory:
 
 * merges a sighting into a remembered obstacle within `merge_distance_m` of where that
-  obstacle is predicted to be; position and velocity are updated by an alpha-beta tracker
-  (`position_alpha`, `velocity_alpha`), so a walking person keeps one identity and gets a
-  velocity the planner can extrapolate;
+  obstacle is predicted to be (so a walking person keeps one identity); the position moves
+  towards the sighting by `position_alpha`, the velocity is the slope of the last
+  `velocity_window_s` of sightings, which the planner extrapolates;
 * lets a moving obstacle that left the camera's cone coast along its velocity for
   `velocity_hold_s` (a person walking out of view is still walking);
 * forgets an obstacle not seen for `ttl_s`;
@@ -21,6 +21,7 @@ All times are the caller's clock (the loop's time), never read here.
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -41,6 +42,9 @@ class RememberedObstacle:
     hits: int = 1
     misses: int = 0
     sources: set[str] = field(default_factory=set)
+    trail: deque[tuple[float, float, float]] = field(
+        default_factory=deque
+    )  # raw (t, x, y)
 
 
 class ObstacleMemory:
@@ -61,12 +65,18 @@ class ObstacleMemory:
         self._items.clear()
 
     def add(
-        self, point_xy: tuple[float, float], radius: float, t: float, source: str = "camera"
+        self,
+        point_xy: tuple[float, float],
+        radius: float,
+        t: float,
+        source: str = "camera",
     ) -> RememberedObstacle:
         """Record one sighting; returns the (new or updated) remembered obstacle."""
         x, y = float(point_xy[0]), float(point_xy[1])
         if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(radius)):
-            raise ValueError(f"obstacle sighting must be finite, got {point_xy}, r={radius}")
+            raise ValueError(
+                f"obstacle sighting must be finite, got {point_xy}, r={radius}"
+            )
         if radius < 0.0:
             raise ValueError(f"obstacle radius must be >= 0, got {radius}")
         cfg = self.cfg
@@ -80,23 +90,26 @@ class ObstacleMemory:
                 best, best_d, best_pred = item, d, (px, py)
         if best is None or best_d > cfg.merge_distance_m:
             item = RememberedObstacle(x, y, float(radius), t, t, sources={source})
+            item.trail.append((t, x, y))
             self._items.append(item)
             return item
-        # Alpha-beta tracker: correct the predicted position by a share of the residual and
-        # the velocity by the residual per second; no lag on an obstacle moving steadily.
-        rx, ry = x - best_pred[0], y - best_pred[1]
+        # Position: the prediction corrected by a share of the residual. Velocity: the
+        # least-squares slope of the raw sightings of the last velocity_window_s, which
+        # averages detection jitter out instead of integrating it (an alpha-beta filter
+        # turns a few cm of jitter into tens of cm/s of phantom motion).
         dt = t - best.last_seen
-        if cfg.track_velocity and 1e-6 < dt <= cfg.velocity_hold_s:
-            b = cfg.velocity_alpha / dt
-            best.vx += b * rx
-            best.vy += b * ry
-            speed = math.hypot(best.vx, best.vy)
-            if speed > cfg.max_speed_mps:
-                best.vx *= cfg.max_speed_mps / speed
-                best.vy *= cfg.max_speed_mps / speed
-        elif dt > cfg.velocity_hold_s:
-            best.vx = best.vy = 0.0  # track went stale: start the estimate afresh
+        if dt > cfg.velocity_hold_s:
+            best.trail.clear()  # the track went stale: start the estimate afresh
+        best.trail.append((t, x, y))
+        while best.trail and t - best.trail[0][0] > cfg.velocity_window_s:
+            best.trail.popleft()
+        best.vx, best.vy = _slope(best.trail) if cfg.track_velocity else (0.0, 0.0)
+        speed = math.hypot(best.vx, best.vy)
+        if speed > cfg.max_speed_mps:
+            best.vx *= cfg.max_speed_mps / speed
+            best.vy *= cfg.max_speed_mps / speed
         a = cfg.position_alpha
+        rx, ry = x - best_pred[0], y - best_pred[1]
         best.x, best.y = best_pred[0] + a * rx, best_pred[1] + a * ry
         best.radius += a * (float(radius) - best.radius)
         best.last_seen = max(best.last_seen, t)
@@ -107,10 +120,14 @@ class ObstacleMemory:
 
     def _predict(self, item: RememberedObstacle, t: float) -> tuple[float, float]:
         """Where a tracked obstacle should be at t (coasting at most velocity_hold_s)."""
-        dt = min(max(t - item.last_seen, 0.0), self.cfg.velocity_hold_s)
-        if self.cfg.track_velocity:
-            return item.x + item.vx * dt, item.y + item.vy * dt
-        return item.x, item.y
+        cfg = self.cfg
+        if (
+            not cfg.track_velocity
+            or math.hypot(item.vx, item.vy) < cfg.velocity_deadband_mps
+        ):
+            return item.x, item.y
+        dt = min(max(t - item.last_seen, 0.0), cfg.velocity_hold_s)
+        return item.x + item.vx * dt, item.y + item.vy * dt
 
     def expire(self, t: float) -> None:
         """Forget obstacles not seen for more than ttl_s."""
@@ -138,11 +155,17 @@ class ObstacleMemory:
         if not 0.0 < fov_rad <= 2.0 * math.pi:
             raise ValueError(f"fov_rad must be in (0, 2 pi], got {fov_rad}")
         px, py, th = pose
-        seen = np.zeros((0, 3)) if seen_points is None else np.asarray(seen_points, dtype=float)
+        seen = (
+            np.zeros((0, 3))
+            if seen_points is None
+            else np.asarray(seen_points, dtype=float)
+        )
         if seen.size == 0:
             seen = np.zeros((0, 3))
         elif seen.ndim != 2 or seen.shape[1] not in (2, 3):
-            raise ValueError(f"seen_points must be (M, 2) or (M, 3), got shape {seen.shape}")
+            raise ValueError(
+                f"seen_points must be (M, 2) or (M, 3), got shape {seen.shape}"
+            )
         elif seen.shape[1] == 2:
             seen = np.concatenate([seen, np.zeros((len(seen), 1))], axis=1)
         s_rel = seen[:, :2] - (px, py)
@@ -203,3 +226,15 @@ class ObstacleMemory:
                 vx = vy = 0.0
             out[k] = (x, y, i.radius, vx, vy)
         return out
+
+
+def _slope(trail: deque[tuple[float, float, float]]) -> tuple[float, float]:
+    """Least-squares velocity of (t, x, y) samples; 0 until they span 0.3 s (3+ samples)."""
+    if len(trail) < 3 or trail[-1][0] - trail[0][0] < 0.3:
+        return 0.0, 0.0
+    arr = np.array(trail)
+    tc = arr[:, 0] - arr[:, 0].mean()
+    den = float(tc @ tc)
+    return float(tc @ (arr[:, 1] - arr[:, 1].mean()) / den), float(
+        tc @ (arr[:, 2] - arr[:, 2].mean()) / den
+    )

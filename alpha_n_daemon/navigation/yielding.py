@@ -22,7 +22,10 @@ MOVING_SPEED_MPS = 0.15
 
 
 def yield_speed_cap(
-    p: tuple[float, float], goal: tuple[float, float], obstacles: np.ndarray, cfg: AvoidanceConfig
+    p: tuple[float, float],
+    goal: tuple[float, float],
+    obstacles: np.ndarray,
+    cfg: AvoidanceConfig,
 ) -> float | None:
     """Highest forward speed that still stops before every crossing mover's strip, or None.
 

@@ -20,7 +20,7 @@ def forward_and_lateral(s: Sighting) -> tuple[float, float]:
 
 def in_corridor(s: Sighting, half_width_m: float) -> bool:
     forward, lateral = forward_and_lateral(s)
-    return forward > 0 and abs(lateral) - 0.5 * s.width_m < half_width_m
+    return forward > 0 and abs(lateral) - 0.5 * s.width_m <= half_width_m
 
 
 def assess_path(

@@ -133,9 +133,13 @@ class Daemon:
                               cfg.robot.track_width_m, cfg.rfid)
         self.rfid_poller = RfidPoller(devices.rfid, devices.rfid_worker, cfg.rfid, self.bus)
         camera = CameraTask(devices.camera, devices.camera_worker, devices.detector,
-                            devices.detector_worker, self.bus, cfg.simulation.camera_period_s,
+                            devices.detector_worker, self.bus,
+                            cfg.simulation.camera_period_s if cfg.runtime.backend == "sim"
+                            else cfg.camera.period_s,
                             corridor_half_width_m=cfg.robot.radius_m + 0.05,
-                            stop_distance_m=cfg.robot.stop_distance_m)
+                            stop_distance_m=cfg.robot.stop_distance_m,
+                            backoff_initial_s=cfg.camera.reconnect_initial_s,
+                            backoff_max_s=cfg.camera.reconnect_max_s)
         world = devices.world
         self.executor = PathExecutor(cfg, self.map, self.bus, lambda: localizer.distance_m,
                                      (lambda: world.collisions) if world is not None else None,

@@ -18,15 +18,18 @@ from dataclasses import dataclass
 import structlog
 
 from alpha_n_daemon.config import AlphaNConfig, MissionConfig
-from alpha_n_daemon.driving.follower import Segment, follow_command, turn_command, wrap
+from alpha_n_daemon.driving.avoidance import ObstacleAvoider
+from alpha_n_daemon.driving.follower import (ARRIVAL_TOLERANCE_M, Segment, follow_command,
+                                             turn_command, wrap)
 from alpha_n_daemon.driving.relocation import SpiralScan
 from alpha_n_daemon.messages import ObstacleReport, PathState, Pose, WheelCommand
 from alpha_n_daemon.mission_report import MissionResult
-from alpha_n_daemon.navigation.kinematics import wheel_rpm_from_twist
+from alpha_n_daemon.navigation import PlannerStatus
+from alpha_n_daemon.navigation.kinematics import twist_from_wheel_rpm, wheel_rpm_from_twist
 from alpha_n_daemon.perception.path_assessment import forward_and_lateral
 from alpha_n_daemon.planning import FloorMap, GridMove, RoutePlanner, Turn, grid_moves
 from alpha_n_daemon.planning.grid_count import HEADING_RAD, HEADINGS
-from alpha_n_daemon.planning.planner import PlanningError
+from alpha_n_daemon.planning.planner import NoRouteError, PlanningError
 from alpha_n_daemon.rfid.table1 import code_for_route_position
 from alpha_n_daemon.runtime.bus import Bus, NodeObservation
 
@@ -46,6 +49,14 @@ class TagMissed(Exception):
     def __init__(self, node: str):
         super().__init__(node)
         self.node = node
+
+
+class CorridorBlocked(Exception):
+    """The local planner found no way past an obstacle in this corridor for too long."""
+
+    def __init__(self, from_node: str, to_node: str):
+        super().__init__(f"{from_node}-{to_node}")
+        self.from_node, self.to_node = from_node, to_node
 
 
 def nearest_heading(theta: float) -> str:
@@ -78,6 +89,9 @@ class PathExecutor:
         self._deadline = math.inf
         self._blocked_since: float | None = None
         self._mission_route: tuple[str, ...] = ()  # the forward route: Table 1 positions
+        self._closed: set[frozenset[str]] = set()  # corridors found blocked this mission
+        self._way_blocked_since: float | None = None
+        self.avoider = ObstacleAvoider(cfg, floor_map) if cfg.runtime.avoid_obstacles else None
 
     # ------------------------------------------------------------------ missions
 
@@ -124,6 +138,7 @@ class PathExecutor:
                 result.collisions = self.collisions() - start_collisions
             self._pending.clear()
             self._mission_route = ()
+            self._closed.clear()
         if result.status == "completed":
             log.info("mission_completed", visited=result.visited, sim_time_s=result.sim_time_s,
                      distance_m=result.distance_m, tags_missed=result.tags_missed)
@@ -131,8 +146,13 @@ class PathExecutor:
         return result
 
     def _plan(self, source: str, destination: str) -> tuple[str, ...]:
+        closed = [tuple(c) for c in self._closed]
         try:
-            route = self.planner.shortest_route(source, destination)
+            route = self.planner.shortest_route(source, destination, blocked=closed)
+        except NoRouteError:
+            if closed:
+                raise  # _go decides: wait, look again, or fail
+            raise MissionFailed(f"no route from {source!r} to {destination!r}") from None
         except PlanningError as exc:
             raise MissionFailed(str(exc)) from None
         log.info("route_planned", route=list(route.nodes), cost_m=route.cost_m)
@@ -159,8 +179,22 @@ class PathExecutor:
         """Drive from `start` to `goal`; a missed tag means relocate, then re-plan from the
         node found. `planned` receives the first plan (the report's route)."""
         current = start
+        waited_for_route = False
         while True:
-            route = self._plan(current, goal)
+            try:
+                route = self._plan(current, goal)
+            except NoRouteError:
+                if waited_for_route:
+                    closed = ", ".join(sorted("-".join(sorted(c)) for c in self._closed))
+                    raise MissionFailed(f"no route from {current!r} to {goal!r}: corridor(s) "
+                                        f"{closed} blocked") from None
+                # Wait, then look again: the way may have cleared meanwhile.
+                log.warning("no_route", source=current, destination=goal,
+                            waiting_s=self.cfg.runtime.no_route_wait_s)
+                await self._hold(self.cfg.runtime.no_route_wait_s)
+                self._closed.clear()
+                waited_for_route = True
+                continue
             if not planned:
                 planned.extend(route)
                 if not self._mission_route:
@@ -175,6 +209,16 @@ class PathExecutor:
                 heading = nearest_heading(self._pose().theta)
                 if current == goal:
                     return heading
+            except CorridorBlocked as blocked:
+                self._closed.add(frozenset((blocked.from_node, blocked.to_node)))
+                assert self._result is not None
+                self._result.blocked_edges.append([blocked.from_node, blocked.to_node])
+                log.warning("corridor_closed", corridor=[blocked.from_node, blocked.to_node],
+                            detail="re-planning from the last node")
+                self._pending.clear()
+                await self._back_to(blocked.from_node)
+                current = blocked.from_node
+                heading = nearest_heading(self._pose().theta)
 
     async def _drive_route(self, route: tuple[str, ...], heading: str | None) -> str | None:
         moves = grid_moves(self.map, route, heading)
@@ -212,6 +256,7 @@ class PathExecutor:
                     timeout_s=rfid.relocation_timeout_s)
         started = loop.time()
         await self._back_to(missed)  # the tag is most likely where odometry put the node
+        centre = self.map.position_m(missed)
         self.bus.node_observations.drain()  # only what the scan itself reads counts
         while loop.time() - started < rfid.relocation_timeout_s:
             await asyncio.sleep(self.period)
@@ -225,7 +270,9 @@ class PathExecutor:
                     self._result.visited.append(found)
                 log.info("relocated", node=found, scan_s=round(loop.time() - started, 2))
                 return found
-            self._command(*scan.wheel_rpm(loop.time() - started))
+            pose = self._pose()
+            self._command(*scan.wheel_rpm((pose.x, pose.y, pose.theta), centre,
+                                          loop.time() - started))
         self._command(0.0, 0.0)
         raise MissionFailed(f"lost: no tag read in a {rfid.relocation_timeout_s:g} s relocation "
                             f"scan after missing the tag of {missed!r}")
@@ -240,8 +287,10 @@ class PathExecutor:
         await self._follow_segment(segment, stop_at_end=True)
 
     def _free_half_width(self) -> float:
+        # keep clear of the walls by the avoidance margin plus a little odometry slack
         widths = [c.width_m for c in self.map.corridors()]
-        return min(widths) / 2 - self.cfg.robot.radius_m if widths else 0.3
+        clearance = self.cfg.robot.radius_m + self.cfg.avoidance.safety_margin_m + 0.05
+        return min(widths) / 2 - clearance if widths else 0.3
 
     async def _turn_to(self, theta: float) -> None:
         while True:
@@ -255,16 +304,28 @@ class PathExecutor:
     async def _follow(self, move: GridMove, stop_at_end: bool) -> None:
         x0, y0 = self.map.position_m(move.from_node)
         x1, y1 = self.map.position_m(move.to_node)
-        await self._follow_segment(Segment(x0, y0, x1, y1), stop_at_end)
+        await self._follow_segment(Segment(x0, y0, x1, y1), stop_at_end,
+                                   corridor=(move.from_node, move.to_node))
 
-    async def _follow_segment(self, segment: Segment, stop_at_end: bool) -> None:
+    async def _follow_segment(self, segment: Segment, stop_at_end: bool,
+                              corridor: tuple[str, str] | None = None) -> None:
         robot = self.cfg.robot
+        if self.avoider is not None:
+            self.avoider.reset()
+        self._way_blocked_since = None
         while True:
             pose = await self._tick()
             cap = self._obstacle_speed_cap(pose.t)
             if cap == 0.0:
                 self._command(0.0, 0.0)
                 continue
+            if self.avoider is not None and corridor is not None:
+                out = self.avoider.step(pose, self._velocity(), segment, stop_at_end, pose.t)
+                if out is not None:
+                    if segment.progress(pose)[0] >= segment.length - ARRIVAL_TOLERANCE_M:
+                        return
+                    self._steer_around(out, pose.t, corridor)
+                    continue
             v, omega, arrived = follow_command(pose, segment, robot.cruise_speed_mps,
                                                robot.max_accel_mps2, robot.turn_rate_rps,
                                                stop_at_end, cap)
@@ -274,11 +335,44 @@ class PathExecutor:
                 return
             self._drive(v, omega)
 
+    def _steer_around(self, out, now: float, corridor: tuple[str, str]) -> None:
+        """Drive the local planner's command; a way blocked for too long closes the corridor."""
+        if out.status is PlannerStatus.BLOCKED:
+            self._command(0.0, 0.0)
+            if self._way_blocked_since is None:
+                self._way_blocked_since = now
+                log.warning("way_blocked", corridor=list(corridor), reason=out.reason)
+            if now - self._way_blocked_since >= self.cfg.runtime.replan_after_blocked_s:
+                if self._result is not None:
+                    self._result.blocked_s = round(
+                        self._result.blocked_s + now - self._way_blocked_since, 3)
+                raise CorridorBlocked(*corridor)
+            return
+        if self._way_blocked_since is not None:
+            if self._result is not None:
+                self._result.blocked_s = round(
+                    self._result.blocked_s + now - self._way_blocked_since, 3)
+            self._way_blocked_since = None
+        self._drive(out.v, out.omega)
+
+    def _velocity(self) -> tuple[float, float]:
+        state = self.bus.wheel_states.value
+        if state is None:
+            return 0.0, 0.0
+        robot = self.cfg.robot
+        return twist_from_wheel_rpm(state.left_rpm, state.right_rpm, robot.wheel_diameter_m,
+                                    robot.track_width_m)
+
     def _obstacle_speed_cap(self, now: float) -> float | None:
         """0 when the robot must stop; a speed limit near an obstacle; None when clear."""
         report = self.bus.obstacles.value
         stale = report is None or report.age(now) > self.cfg.runtime.obstacle_report_max_age_s
         state = PathState.UNKNOWN if stale else report.state
+        if self.avoider is not None and not stale:
+            # the local planner decides how to get past what the camera sees
+            self.avoider.observe(report, self._pose())
+            if state is PathState.BLOCKED:
+                state = PathState.CLEAR
         if (state is PathState.CLEAR and self._blocked_since is not None
                 and report.nearest is not None
                 and forward_and_lateral(report.nearest)[0]
@@ -288,7 +382,7 @@ class PathExecutor:
             self._note_blocked(now, state, report)
             return 0.0
         self._note_clear(now)
-        if report.nearest is None:
+        if report.nearest is None or self.avoider is not None:
             return None
         robot = self.cfg.robot
         ahead = forward_and_lateral(report.nearest)[0]

@@ -15,7 +15,7 @@ import structlog
 
 from alpha_n_daemon.control.pid import StallDetector, WheelSpeedController
 from alpha_n_daemon.control.rpm_estimator import RpmEstimator
-from alpha_n_daemon.drivers.base import DriverError, MotorDriver
+from alpha_n_daemon.drivers.base import DriverError, EncoderReading, MotorDriver
 from alpha_n_daemon.messages import Fault, WheelState
 from alpha_n_daemon.motors.config import MotorsConfig
 from alpha_n_daemon.runtime.bus import Bus
@@ -66,12 +66,24 @@ class SpeedLoop:
                 await self._period(now)
         finally:
             self.driver.stop()  # motors off first, whatever ended the loop
+            # A set_outputs still running on the worker thread could undo that stop: queue
+            # another stop behind it on the same worker (one thread per device).
+            try:
+                await asyncio.wait_for(asyncio.shield(self.worker.call(self.driver.stop)), 1.0)
+            except (TimeoutError, DriverError, asyncio.CancelledError):
+                pass
 
     async def _period(self, now: float) -> None:
-        reading = await self.worker.call(self.driver.read_encoders)
+        loop = asyncio.get_running_loop()
+
+        def read() -> tuple[EncoderReading, float]:
+            # timestamped where it is read: the worker thread may start it late
+            return self.driver.read_encoders(), loop.time()
+
+        reading, read_at = await self.worker.call(read)
         counts = (reading.left_counts, reading.right_counts)
         intervals = (reading.left_edge_interval_s, reading.right_edge_interval_s)
-        sampled = now - reading.age_s  # when the counts were taken, on the loop's clock
+        sampled = read_at - reading.age_s  # when the counts were taken, on the loop's clock
         rpm = [est.update(c, sampled, iv)
                for est, c, iv in zip(self.estimators, counts, intervals)]
 
@@ -81,8 +93,8 @@ class SpeedLoop:
             if self._commanded:
                 log.warning("command_timeout", detail="no fresh wheel command: motors off")
             self._commanded = False
-            for c in self.controllers:
-                c.reset()
+            for c, r in zip(self.controllers, rpm):
+                c.reset(r)  # a coasting wheel: ramp on from its speed, not from 0
             duties = [0.0, 0.0]
         else:
             self._commanded = True

@@ -94,10 +94,10 @@ def _gap_to(world, obstacle) -> float:
 
 
 async def test_an_obstacle_on_the_route_stops_the_robot_short_of_it():
-    # a box in the middle of corridor D-E, staying there
+    # a box in the middle of corridor D-E, staying there; avoidance off: stop and wait
     cfg = config(RELIABLE_SIM, {
         "simulation": {"obstacles": [{"row": 6, "col": 2.5, "radius_m": 0.2}]},
-        "runtime": {"blocked_timeout_s": 30}})
+        "runtime": {"blocked_timeout_s": 30, "avoid_obstacles": False}})
     daemon = make_daemon(cfg)
     assert await daemon.run() == exit_codes.MISSION_FAILED
     (m,) = daemon.executor.results
@@ -111,7 +111,8 @@ async def test_an_obstacle_on_the_route_stops_the_robot_short_of_it():
 
 
 async def test_the_robot_waits_for_an_obstacle_to_go_and_then_delivers():
-    cfg = config(RELIABLE_SIM, {"simulation": {"obstacles": [
+    cfg = config(RELIABLE_SIM, {"runtime": {"avoid_obstacles": False},
+                                "simulation": {"obstacles": [
         {"row": 6, "col": 2.5, "radius_m": 0.2, "cls": "person_legs", "remove_at_s": 60}]}})
     daemon = make_daemon(cfg)
     assert await daemon.run() == exit_codes.OK

@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from alpha_n_daemon.config import AlphaNConfig
-from alpha_n_daemon.navigation.geometry import FreeSpace
+from alpha_n_daemon.navigation.geometry import free_space_from_floor_map
 from alpha_n_daemon.planning.floor_map import FloorMap
 from alpha_n_daemon.rfid.payload import encode_payload
 
@@ -124,10 +124,7 @@ class SimWorld:
                 start[0], start[1], ob.radius_m, ob.cls, ob.appear_at_s, ob.remove_at_s,
                 start=start, goal=goal, speed_mps=ob.speed_mps))
         # The walls are the corridors' sides: driving into one is a collision too.
-        self.free_space = FreeSpace.from_corridors(
-            [(self.floor_map.position_m(a.from_id),
-              self.floor_map.position_m(a.to_id), a.width_m)
-             for a in self.floor_map.corridors()])
+        self.free_space = free_space_from_floor_map(self.floor_map)
         self.wall_contacts = 0
         self._touching_wall = False
         self._steps = 0

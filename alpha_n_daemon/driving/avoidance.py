@@ -1,0 +1,113 @@
+"""Obstacle avoidance while driving a corridor: the glue between obstacle reports, the local
+obstacle memory and the DWA + APF local planner (navigation/), kept out of the executor.
+
+Each camera report's sightings (bearing and ground distance from the camera) are projected
+into the map frame with the pose, remembered for a while (and forgotten when the camera
+looks at the place and sees it free), and while any remembered obstacle stands in the
+corridor ahead the local planner drives: toward a waypoint on the corridor's centre line
+beyond the last obstacle in the way. When nothing is in the way any more the executor goes
+back to plain grid driving, which steers the robot back onto the centre line.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from alpha_n_daemon.config import AlphaNConfig
+from alpha_n_daemon.driving.follower import Segment
+from alpha_n_daemon.messages import ObstacleReport, Pose
+from alpha_n_daemon.navigation import FreeSpace, LocalPlanner, ObstacleMemory, PlannerOutput
+from alpha_n_daemon.navigation.geometry import free_space_from_floor_map
+from alpha_n_daemon.planning import FloorMap
+
+#: how far past the last obstacle in the way the planner's waypoint lies
+WAYPOINT_BEYOND_M = 1.0
+#: extra lateral reach when deciding what is in the way (odometry and sighting noise)
+IN_THE_WAY_SLACK_M = 0.05
+#: the camera sees this far (ground-truth and model detections both)
+SENSOR_RANGE_M = 4.0
+
+
+class ObstacleAvoider:
+    def __init__(self, cfg: AlphaNConfig, floor_map: FloorMap):
+        self.cfg = cfg
+        self.planner = LocalPlanner(cfg.avoidance)
+        self.memory = ObstacleMemory(cfg.avoidance.memory)
+        self.free_space: FreeSpace = free_space_from_floor_map(floor_map)
+        self.fov = math.radians(cfg.camera.hfov_deg)
+        self.camera_forward = cfg.camera.forward_offset_m
+        self.lookahead = cfg.avoidance.commit_lookahead_m
+        self._last_report_t: float | None = None
+        self._waypoint_along: float | None = None  # sticky while avoiding
+        self.min_clearance_m = math.inf  # to any remembered obstacle, while avoiding
+
+    @property
+    def active(self) -> bool:
+        return self._waypoint_along is not None
+
+    def observe(self, report: ObstacleReport, pose: Pose) -> None:
+        """Fold a new camera report into the obstacle memory (each report once)."""
+        if report.t == self._last_report_t:
+            return
+        self._last_report_t = report.t
+        cx = pose.x + self.camera_forward * math.cos(pose.theta)
+        cy = pose.y + self.camera_forward * math.sin(pose.theta)
+        seen = []
+        for s in report.sightings:
+            radius = max(0.05, 0.5 * s.width_m)
+            heading = pose.theta + s.bearing_rad
+            reach = s.distance_m + radius  # the sighting's distance is to its near edge
+            x, y = cx + reach * math.cos(heading), cy + reach * math.sin(heading)
+            self.memory.add((x, y), radius, report.frame_captured_at, source=s.cls)
+            seen.append((x, y, radius))
+        self.memory.clear_in_view((cx, cy, pose.theta), self.fov, SENSOR_RANGE_M,
+                                  report.frame_captured_at,
+                                  np.array(seen) if seen else None)
+
+    def in_the_way(self, pose: Pose, segment: Segment, t: float) -> np.ndarray:
+        """Remembered obstacles on the corridor ahead of the robot (rows of the memory)."""
+        obstacles = self.memory.obstacles(t)
+        if not len(obstacles):
+            return obstacles
+        along_robot, offset = segment.progress(pose)
+        ux, uy = math.cos(segment.heading), math.sin(segment.heading)
+        dx, dy = obstacles[:, 0] - segment.x0, obstacles[:, 1] - segment.y0
+        along = dx * ux + dy * uy
+        across = -dx * uy + dy * ux
+        reach = self.cfg.avoidance.keep_out_m + obstacles[:, 2] + IN_THE_WAY_SLACK_M
+        # The robot sweeps from where it is now back to the centre line: anything within
+        # reach of that band is in the way (not just what touches the centre line).
+        low, high = min(0.0, offset) - reach, max(0.0, offset) + reach
+        mask = ((along > along_robot - reach) & (along < along_robot + self.lookahead)
+                & (along < segment.length + reach) & (across > low) & (across < high))
+        return obstacles[mask]
+
+    def step(self, pose: Pose, velocity: tuple[float, float], segment: Segment,
+             stop_at_end: bool, t: float) -> PlannerOutput | None:
+        """The planner's command while something is in the way; None: drive plainly."""
+        in_way = self.in_the_way(pose, segment, t)
+        if not len(in_way):
+            if self.active:
+                self.planner.reset()
+                self._waypoint_along = None
+            return None
+        ux, uy = math.cos(segment.heading), math.sin(segment.heading)
+        last = float(np.max((in_way[:, 0] - segment.x0) * ux + (in_way[:, 1] - segment.y0) * uy
+                            + in_way[:, 2]))
+        target = min(segment.length, last + WAYPOINT_BEYOND_M)
+        if self._waypoint_along is None or target > self._waypoint_along:
+            self._waypoint_along = target  # a waypoint only moves on, never back
+        waypoint = (segment.x0 + self._waypoint_along * ux, segment.y0 + self._waypoint_along * uy)
+        at_end = self._waypoint_along >= segment.length - 1e-9
+        obstacles = self.memory.obstacles(t)
+        gaps = np.hypot(obstacles[:, 0] - pose.x, obstacles[:, 1] - pose.y) - obstacles[:, 2]
+        self.min_clearance_m = min(self.min_clearance_m,
+                                   float(gaps.min()) - self.cfg.robot.radius_m)
+        return self.planner.step((pose.x, pose.y, pose.theta), velocity, waypoint, obstacles,
+                                 self.free_space, t, stop_at_waypoint=at_end and stop_at_end)
+
+    def reset(self) -> None:
+        self.planner.reset()
+        self._waypoint_along = None
