@@ -213,12 +213,40 @@ class ConfigError(Exception):
 
 
 def load_config(path: str | Path) -> AlphaNConfig:
+    """Load and validate a config file. A file may start from another one with a top-level
+    `extends = "other.toml"` (relative to itself): its tables are merged over the other's,
+    key by key; arrays and values replace. Scenario files use this to change a few keys of
+    the robot's real config."""
     path = Path(path)
+    return validate_config(_read_with_extends(path, depth=0), source=str(path))
+
+
+def _read_with_extends(path: Path, depth: int) -> dict:
     try:
         text = path.read_text(encoding="utf-8")
     except OSError as exc:
         raise ConfigError(str(path), [ConfigProblem("file", exc.strerror or str(exc))]) from None
-    return parse_config(text, source=str(path))
+    try:
+        raw = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(str(path), [ConfigProblem("toml", f"syntax error: {exc}")]) from None
+    base_name = raw.pop("extends", None)
+    if base_name is None:
+        return raw
+    if not isinstance(base_name, str) or depth >= 4:
+        raise ConfigError(str(path), [ConfigProblem(
+            "extends", "must name one other TOML file (at most 4 levels deep)")])
+    return _merged(_read_with_extends(path.parent / base_name, depth + 1), raw)
+
+
+def _merged(base: dict, override: dict) -> dict:
+    out = dict(base)
+    for key, value in override.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = _merged(out[key], value)
+        else:
+            out[key] = value
+    return out
 
 
 def parse_config(text: str, source: str = "<config>") -> AlphaNConfig:

@@ -120,3 +120,23 @@ def test_bad_node_id_and_missing_file(tmp_path):
     with pytest.raises(ConfigError) as info:
         load_config(tmp_path / "nope.toml")
     assert str(info.value.problems[0]).startswith("file: No such file")
+
+
+def test_a_config_can_extend_another(tmp_path):
+    (tmp_path / "base.toml").write_text(map_toml([("A", 0, 0), ("B", 0, 3)], [("A", "B")],
+                                                 extra="[robot]\ncruise_speed_mps = 0.2\n"))
+    (tmp_path / "s.toml").write_text('extends = "base.toml"\n[robot]\nradius_m = 0.2\n')
+    cfg = load_config(tmp_path / "s.toml")
+    assert cfg.robot.radius_m == 0.2 and cfg.robot.cruise_speed_mps == 0.2  # merged
+    assert [n.id for n in cfg.map.nodes] == ["A", "B"]
+    (tmp_path / "bad.toml").write_text('extends = "missing.toml"\n')
+    with pytest.raises(ConfigError) as info:
+        load_config(tmp_path / "bad.toml")
+    assert str(info.value.problems[0]).startswith("file: No such file")
+
+
+def test_every_shipped_scenario_is_a_valid_config():
+    scenarios = sorted((REPO / "scenarios").glob("*.toml"))
+    assert len(scenarios) >= 5
+    for path in scenarios:
+        load_config(path)

@@ -5,7 +5,16 @@ from __future__ import annotations
 import math
 
 from alpha_n_daemon import exit_codes
-from tests.sim.harness import RELIABLE_SIM, config, make_daemon
+from alpha_n_daemon.config import load_config
+from tests.sim.harness import REPO, make_daemon
+
+
+def scenario(name: str, **runtime):
+    """A scenario file from scenarios/ (the same ones `alpha-n run --config` runs)."""
+    cfg = load_config(REPO / "scenarios" / f"{name}.toml")
+    if runtime:
+        cfg = cfg.model_copy(update={"runtime": cfg.runtime.model_copy(update=runtime)})
+    return cfg
 
 # corridor D-E runs along row 6 from col 0 to col 5; it is 1.2 m wide
 
@@ -48,9 +57,7 @@ def _wrapping(factory, wrap):
 
 async def test_a_box_half_way_across_a_wide_corridor_is_passed_without_contact():
     # 0.35 m south of the centre line, radius 0.2: a 0.75 m gap on the north side
-    cfg = config(RELIABLE_SIM, {"simulation": {"obstacles": [
-        {"row": 6.35, "col": 2.5, "radius_m": 0.2, "cls": "box"}]}})
-    daemon, code, gaps = await run(cfg)
+    daemon, code, gaps = await run(scenario("box_in_corridor"))
     assert code == exit_codes.OK
     (m,) = daemon.executor.results
     assert m.status == "completed" and m.collisions == 0 and m.blocked_edges == []
@@ -60,10 +67,7 @@ async def test_a_box_half_way_across_a_wide_corridor_is_passed_without_contact()
 
 async def test_a_person_crossing_in_front_is_yielded_to():
     # walks north across corridor D-E at col 3 while the robot approaches from D
-    cfg = config(RELIABLE_SIM, {"simulation": {"obstacles": [
-        {"row": 8.0, "col": 3.0, "to_row": 4.0, "to_col": 3.0, "speed_mps": 0.6,
-         "radius_m": 0.2, "cls": "person_legs", "appear_at_s": 24.0}]}})
-    daemon, code, gaps = await run(cfg)
+    daemon, code, gaps = await run(scenario("person_crossing"))
     assert code == exit_codes.OK
     (m,) = daemon.executor.results
     assert m.status == "completed" and m.collisions == 0 and m.blocked_edges == []
@@ -71,10 +75,7 @@ async def test_a_person_crossing_in_front_is_yielded_to():
 
 
 async def test_a_fully_blocked_corridor_is_replanned_around_through_the_loop():
-    cfg = config(RELIABLE_SIM, {
-        "simulation": {"obstacles": [{"row": 6.0, "col": 2.5, "radius_m": 0.55}]},
-        "runtime": {"replan_after_blocked_s": 10}})
-    daemon, code, gaps = await run(cfg)
+    daemon, code, gaps = await run(scenario("blocked_corridor"))
     assert code == exit_codes.OK
     (m,) = daemon.executor.results
     assert m.status == "completed" and m.collisions == 0
@@ -85,11 +86,7 @@ async def test_a_fully_blocked_corridor_is_replanned_around_through_the_loop():
 
 
 async def test_the_only_corridor_blocked_fails_safely_as_no_route():
-    cfg = config(RELIABLE_SIM, {
-        "missions": [{"source": "A", "destination": "G", "wait_s": 10}],
-        "simulation": {"obstacles": [{"row": 8.0, "col": 5.0, "radius_m": 0.55}]},
-        "runtime": {"replan_after_blocked_s": 10, "no_route_wait_s": 20}})
-    daemon, code, gaps = await run(cfg)
+    daemon, code, gaps = await run(scenario("only_corridor_blocked"))
     assert code == exit_codes.MISSION_FAILED
     (m,) = daemon.executor.results
     assert m.status == "failed" and m.failure.startswith("no route from 'E' to 'G'")
@@ -100,11 +97,10 @@ async def test_the_only_corridor_blocked_fails_safely_as_no_route():
 
 
 async def test_cluttered_corridors_over_seeds():
-    clutter = [{"row": 5.75, "col": 1.8, "radius_m": 0.15}, {"row": 6.3, "col": 3.4, "radius_m": 0.2},
-               {"row": 5.7, "col": 8.0, "radius_m": 0.15}, {"row": 6.3, "col": 10.5, "radius_m": 0.2}]
+    base = scenario("cluttered")
     for seed in (1, 2, 3):
-        cfg = config({"simulation": {"seed": seed, "wheel_slip": 0.001,
-                                     "tag_read_probability": 1.0, "obstacles": clutter}})
+        cfg = base.model_copy(update={"simulation": base.simulation.model_copy(
+            update={"seed": seed})})
         daemon, code, gaps = await run(cfg)
         (m,) = daemon.executor.results
         assert m.status == "completed", (seed, m.failure)

@@ -95,12 +95,12 @@ class GroundTruthDetector:
     the robot frame), with the camera's field of view, range and a little range noise.
     """
 
-    def __init__(self, world: SimWorld, hfov_deg: float = 62.2, max_range_m: float = 4.0,
-                 camera_forward_m: float | None = None):
+    def __init__(self, world: SimWorld):
         self.world = world
-        self.half_fov = math.radians(hfov_deg) / 2
-        self.max_range = max_range_m
-        self.camera_forward = world.cfg.robot.radius_m if camera_forward_m is None else camera_forward_m
+        camera = world.cfg.camera
+        self.half_fov = math.radians(camera.hfov_deg) / 2
+        self.max_range = camera.max_range_m
+        self.camera_forward = camera.forward_offset_m
 
     def detect(self, _image: np.ndarray) -> list[Sighting]:
         w = self.world
