@@ -19,7 +19,8 @@ class MissionResult:
     failure: str | None = None
     sim_time_s: float = 0.0  # loop-clock duration (virtual seconds in simulation)
     distance_m: float = 0.0  # odometry
-    collisions: int | None = None  # known only in simulation
+    collisions: int | None = None  # known only in simulation (obstacles and walls)
+    min_clearance_m: float | None = None  # simulation: closest footprint-to-obstacle gap
     tags_missed: list[str] = field(default_factory=list)
     blocked_s: float = 0.0  # time spent stopped for obstacles
     relocations: int = 0  # relocation scans run (a tag was missed)

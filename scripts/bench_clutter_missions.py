@@ -62,29 +62,12 @@ def clutter(rng: np.random.Generator) -> list[dict]:
 
 
 def run_one(raw: dict) -> tuple[object, float, float]:
-    cfg = validate_config(raw)
-    daemon = Daemon(cfg)
-    gaps: list[float] = []
-    original_factory = daemon.devices_factory
-
-    def factory(*args):
-        devices = original_factory(*args)
-        world = devices.world
-        step = world._step
-
-        def tracked(dt):
-            step(dt)
-            for ob in world.present_obstacles():
-                gaps.append(math.hypot(world.x - ob.x, world.y - ob.y) - ob.radius_m
-                            - world.cfg.robot.radius_m)
-        world._step = tracked
-        return devices
-
-    daemon.devices_factory = factory
+    daemon = Daemon(validate_config(raw))
     with asyncio.Runner(loop_factory=VirtualTimeLoop) as runner:
         runner.run(daemon.run())
     (m,) = daemon.executor.results
-    return m, (min(gaps) if gaps else math.inf), daemon.devices.world.distance_m
+    gap = math.inf if m.min_clearance_m is None else m.min_clearance_m
+    return m, gap, daemon.devices.world.distance_m
 
 
 def main() -> None:

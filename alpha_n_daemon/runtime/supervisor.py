@@ -142,7 +142,7 @@ class Daemon:
                             backoff_max_s=cfg.camera.reconnect_max_s)
         world = devices.world
         self.executor = PathExecutor(cfg, self.map, self.bus, lambda: localizer.distance_m,
-                                     (lambda: world.collisions) if world is not None else None,
+                                     world,
                                      self.context, localizer.relocate_to)
         return [
             ("motor", self.speed_loop.run, True),

@@ -13,6 +13,7 @@ import asyncio
 import math
 import uuid
 from collections.abc import Callable
+from typing import Protocol
 from dataclasses import dataclass
 
 import structlog
@@ -41,6 +42,14 @@ CLEAR_HYSTERESIS_M = 0.15
 
 class MissionFailed(Exception):
     pass
+
+
+class SimTruth(Protocol):
+    """What the simulated world can tell about a mission that the robot cannot."""
+
+    collisions: int
+
+    def take_min_obstacle_gap(self) -> float: ...
 
 
 class TagMissed(Exception):
@@ -72,7 +81,7 @@ class MissionContext:
 
 class PathExecutor:
     def __init__(self, cfg: AlphaNConfig, floor_map: FloorMap, bus: Bus,
-                 distance_m: Callable[[], float], collisions: Callable[[], int] | None,
+                 distance_m: Callable[[], float], world: SimTruth | None,
                  context: MissionContext, relocate_to: Callable[[str], None]):
         self.cfg = cfg
         self.relocate_to = relocate_to  # re-seats the pose on a node found by a scan
@@ -80,7 +89,7 @@ class PathExecutor:
         self.planner = RoutePlanner(floor_map)
         self.bus = bus
         self.distance_m = distance_m
-        self.collisions = collisions
+        self.world = world  # the simulated world's ground truth (None on the robot)
         self.context = context
         self.period = cfg.runtime.control_period_s
         self.results: list[MissionResult] = []
@@ -108,7 +117,9 @@ class PathExecutor:
         self.results.append(result)  # listed from the start: a stopped daemon still reports it
         self._result = result
         start_t, start_distance = loop.time(), self.distance_m()
-        start_collisions = self.collisions() if self.collisions else None
+        start_collisions = self.world.collisions if self.world else None
+        if self.world:
+            self.world.take_min_obstacle_gap()
         self._deadline = start_t + self.cfg.runtime.mission_timeout_s
         log.info("mission_started", source=mission.source, destination=mission.destination,
                  wait_s=mission.wait_s)
@@ -134,8 +145,10 @@ class PathExecutor:
                 self._blocked_since = None
             result.sim_time_s = round(loop.time() - start_t, 3)
             result.distance_m = round(self.distance_m() - start_distance, 3)
-            if start_collisions is not None and self.collisions:
-                result.collisions = self.collisions() - start_collisions
+            if self.world is not None and start_collisions is not None:
+                result.collisions = self.world.collisions - start_collisions
+                gap = self.world.take_min_obstacle_gap()
+                result.min_clearance_m = None if math.isinf(gap) else round(gap, 3)
             self._pending.clear()
             self._mission_route = ()
             self._closed.clear()

@@ -19,40 +19,12 @@ def scenario(name: str, **runtime):
 # corridor D-E runs along row 6 from col 0 to col 5; it is 1.2 m wide
 
 
-def min_gap_tracker(daemon):
-    """Smallest robot-footprint-to-obstacle gap over the run, sampled every sub-step."""
-    gaps = []
-    world = daemon.devices.world
-    step = world._step
-
-    def tracking(dt):
-        step(dt)
-        for ob in world.present_obstacles():
-            gaps.append(math.hypot(world.x - ob.x, world.y - ob.y) - ob.radius_m
-                        - world.cfg.robot.radius_m)
-
-    world._step = tracking
-    return gaps
-
-
 async def run(cfg):
+    """Run the daemon; (daemon, exit code, smallest footprint-to-obstacle gap per mission)."""
     daemon = make_daemon(cfg)
-    gaps: list[float] = []
-
-    def wrap(devices):
-        nonlocal gaps
-        gaps = min_gap_tracker(type("D", (), {"devices": devices})())
-        return devices
-
-    daemon.devices_factory = _wrapping(daemon.devices_factory, wrap)
     code = await daemon.run()
-    return daemon, code, gaps
-
-
-def _wrapping(factory, wrap):
-    def built(*args):
-        return wrap(factory(*args))
-    return built
+    gaps = [m.min_clearance_m for m in daemon.executor.results if m.min_clearance_m is not None]
+    return daemon, code, gaps or [math.inf]
 
 
 async def test_a_box_half_way_across_a_wide_corridor_is_passed_without_contact():

@@ -126,6 +126,8 @@ class SimWorld:
         # The walls are the corridors' sides: driving into one is a collision too.
         self.free_space = free_space_from_floor_map(self.floor_map)
         self.wall_contacts = 0
+        #: smallest gap between the robot's footprint and an obstacle since the last take
+        self.min_obstacle_gap_m = math.inf
         self._touching_wall = False
         self._steps = 0
 
@@ -184,6 +186,9 @@ class SimWorld:
             if touching and not ob.in_contact:
                 self.collisions += 1
             ob.in_contact = touching
+            if ob.present(self.t):
+                gap = math.hypot(ob.x - self.x, ob.y - self.y) - ob.radius_m - self.cfg.robot.radius_m
+                self.min_obstacle_gap_m = min(self.min_obstacle_gap_m, gap)
         self._steps += 1
         if self._steps % WALL_CHECK_EVERY == 0:
             clearance = float(self.free_space.clearance(np.array([[self.x, self.y]]))[0])
@@ -192,6 +197,11 @@ class SimWorld:
                 self.wall_contacts += 1
                 self.collisions += 1
             self._touching_wall = touching
+
+    def take_min_obstacle_gap(self) -> float:
+        """The smallest footprint-to-obstacle gap since the last call (inf: none seen)."""
+        gap, self.min_obstacle_gap_m = self.min_obstacle_gap_m, math.inf
+        return gap
 
     # ------------------------------------------------------------------ sensors
 
