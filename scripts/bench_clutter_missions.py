@@ -44,10 +44,18 @@ def timed_step(original):
 
 
 def clutter(rng: np.random.Generator) -> list[dict]:
-    obstacles = []
-    for _ in range(int(rng.integers(3, 6))):
-        (r0, c0), (r1, c1) = ROUTE[int(rng.integers(0, len(ROUTE)))]
+    """3-5 obstacles on the route, each passable: a gap of >= 0.45 m on one side, and at
+    least 1.2 m along the route from the others (two side by side could close the way)."""
+    obstacles, placed = [], []
+    count = int(rng.integers(3, 6))
+    while len(obstacles) < count:
+        leg = int(rng.integers(0, len(ROUTE)))
+        (r0, c0), (r1, c1) = ROUTE[leg]
         f = rng.uniform(0.25, 0.75)
+        at = leg * 100 + f * (abs(r1 - r0) + abs(c1 - c0))
+        if any(abs(at - other) < 1.2 for other in placed):
+            continue
+        placed.append(at)
         radius = float(rng.uniform(0.1, 0.25))
         # a gap of at least 0.45 m on the far side (the robot needs 0.4 m with its margin)
         offset = float(rng.uniform(max(0.0, radius - 0.15), 0.35)) * rng.choice([-1, 1])

@@ -15,7 +15,7 @@ window_s = 4.0
 [avoidance.recovery]
 sequence = ["wait", "rotate", "backup"]
 [avoidance.memory]
-ttl_s = 3.0
+ttl_s = 12.0
 ```
 
 Defaults suit a small indoor robot: about 0.3 m across, 0.3-0.5 m/s, in corridors about
@@ -170,7 +170,11 @@ class ObstacleMemoryConfig(StrictModel):
     """`[avoidance.memory]`: the short-lived local obstacle memory."""
 
     ttl_s: float = Field(
-        default=3.0, gt=0.0, description="forget an obstacle not seen this long"
+        default=12.0,
+        gt=0.0,
+        description="forget an obstacle not seen this long; long enough to remember one the "
+        "robot is passing (out of the camera's view beside it): seen-free clearing is what "
+        "removes obstacles that went away",
     )
     merge_distance_m: float = Field(
         default=0.3,
