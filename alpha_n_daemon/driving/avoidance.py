@@ -26,6 +26,8 @@ from alpha_n_daemon.planning import FloorMap
 WAYPOINT_BEYOND_M = 1.0
 #: extra lateral reach when deciding what is in the way (odometry and sighting noise)
 IN_THE_WAY_SLACK_M = 0.05
+#: remembered obstacles this close to the robot (surface) are held while out of view
+HOLD_WITHIN_M = 0.8
 #: the camera sees this far (ground-truth and model detections both)
 SENSOR_RANGE_M = 4.0
 
@@ -65,6 +67,19 @@ class ObstacleAvoider:
         self.memory.clear_in_view((cx, cy, pose.theta), self.fov, SENSOR_RANGE_M,
                                   report.frame_captured_at,
                                   np.array(seen) if seen else None)
+        self._hold_what_is_beside(pose, cx, cy, report.frame_captured_at)
+
+    def _hold_what_is_beside(self, pose: Pose, cx: float, cy: float, t: float) -> None:
+        """An obstacle right beside the robot, outside the camera's view, cannot be seen
+        free, so it must not be forgotten either: refresh it until the camera can look."""
+        for item in self.memory.items:
+            if math.hypot(item.x - pose.x, item.y - pose.y) - item.radius > HOLD_WITHIN_M:
+                continue
+            bearing = math.atan2(item.y - cy, item.x - cx) - pose.theta
+            bearing = math.atan2(math.sin(bearing), math.cos(bearing))
+            still = math.hypot(item.vx, item.vy) < self.memory.cfg.velocity_deadband_mps
+            if abs(bearing) > self.fov / 2 and still:
+                self.memory.add((item.x, item.y), item.radius, t, source="held")
 
     def in_the_way(self, pose: Pose, segment: Segment, t: float) -> np.ndarray:
         """Remembered obstacles on the corridor ahead of the robot (rows of the memory)."""

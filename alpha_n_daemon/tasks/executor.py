@@ -332,7 +332,7 @@ class PathExecutor:
             if cap == 0.0:
                 self._command(0.0, 0.0)
                 continue
-            if self.avoider is not None and corridor is not None:
+            if self.avoider is not None:
                 out = self.avoider.step(pose, self._velocity(), segment, stop_at_end, pose.t)
                 if out is not None:
                     if segment.progress(pose)[0] >= segment.length - ARRIVAL_TOLERANCE_M:
@@ -348,17 +348,20 @@ class PathExecutor:
                 return
             self._drive(v, omega)
 
-    def _steer_around(self, out, now: float, corridor: tuple[str, str]) -> None:
+    def _steer_around(self, out, now: float, corridor: tuple[str, str] | None) -> None:
         """Drive the local planner's command; a way blocked for too long closes the corridor."""
         if out.status is PlannerStatus.BLOCKED:
             self._command(0.0, 0.0)
             if self._way_blocked_since is None:
                 self._way_blocked_since = now
-                log.warning("way_blocked", corridor=list(corridor), reason=out.reason)
+                log.warning("way_blocked", corridor=corridor and list(corridor),
+                            reason=out.reason)
             if now - self._way_blocked_since >= self.cfg.runtime.replan_after_blocked_s:
                 if self._result is not None:
                     self._result.blocked_s = round(
                         self._result.blocked_s + now - self._way_blocked_since, 3)
+                if corridor is None:  # driving back to a node, and that way is shut too
+                    raise MissionFailed("trapped: the way back to the last node is blocked")
                 raise CorridorBlocked(*corridor)
             return
         if self._way_blocked_since is not None:
