@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import asyncio
 import threading
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -19,11 +20,13 @@ from alpha_n_daemon.messages import WheelCommand
 from alpha_n_daemon.planning import FloorMap
 from alpha_n_daemon.runtime.bus import Bus
 from alpha_n_daemon.runtime.devices import build_devices
+from alpha_n_daemon.runtime.timing import PeriodStats
 from alpha_n_daemon.tasks.motor import SpeedLoop
 
 
 @dataclass(frozen=True)
 class LoopBenchResult:
+    os_baseline: dict[str, float]  # a bare time.sleep loop: what the machine itself adds
     idle: dict[str, float]
     busy: dict[str, float]
     inferences: int
@@ -67,10 +70,24 @@ def _busy_detector(stop: threading.Event, counter: list[float]) -> None:
             counter.append(time.perf_counter() - t0)
 
 
+def _os_baseline(period_s: float, seconds: float) -> dict[str, float]:
+    """Lateness of a plain time.sleep loop at the same rate: the scheduling noise of this
+    machine, which no event loop can beat."""
+    stats = PeriodStats()
+    due = time.monotonic()
+    end = due + seconds
+    while due < end:
+        due += period_s
+        time.sleep(max(0.0, due - time.monotonic()))
+        stats.add(time.monotonic() - due)
+    return stats.summary_ms()
+
+
 def run_loop_bench(cfg: AlphaNConfig, seconds: float) -> LoopBenchResult:
     import torch
 
     torch.set_num_threads(1)  # one core for inference, one for everything else
+    baseline = _os_baseline(1.0 / cfg.motors.speed_loop.rate_hz, seconds)
     idle = asyncio.run(_run_phase(cfg, seconds))
     stop, times = threading.Event(), []
     worker = threading.Thread(target=_busy_detector, args=(stop, times), daemon=True)
@@ -80,16 +97,24 @@ def run_loop_bench(cfg: AlphaNConfig, seconds: float) -> LoopBenchResult:
     finally:
         stop.set()
         worker.join()
-    return LoopBenchResult(idle, busy, len(times), 1e3 * float(np.median(times)) if times else 0.0)
+    return LoopBenchResult(baseline, idle, busy, len(times),
+                           1e3 * float(np.median(times)) if times else 0.0)
 
 
 def format_loop_result(r: LoopBenchResult, rate_hz: float) -> str:
-    rows = [f"speed loop period error at {rate_hz:g} Hz (how late each period started)",
-            f"  {'':22}{'idle':>10}{'busy detector':>16}{'ratio':>8}"]
-    for key in ("n", "p50_ms", "p99_ms", "max_ms", "overruns"):
-        a, b = r.idle.get(key, 0), r.busy.get(key, 0)
-        ratio = f"{b / a:8.2f}" if key.endswith("_ms") and a > 0 else ""
-        rows.append(f"  {key:22}{a:10.3f}{b:16.3f}{ratio}" if key.endswith("_ms")
-                    else f"  {key:22}{a:10d}{b:16d}")
-    rows.append(f"  detector: {r.inferences} inferences, median {r.inference_ms:.1f} ms each")
+    rows = [f"speed loop period error at {rate_hz:g} Hz (how late each period started, ms)",
+            f"  {'':12}{'time.sleep':>12}{'loop idle':>12}{'loop busy':>12}"
+            f"{'idle/base':>11}{'busy/idle':>11}"]
+    for key in ("n", "p50_ms", "p99_ms", "max_ms"):
+        b, a, c = r.os_baseline.get(key, 0), r.idle.get(key, 0), r.busy.get(key, 0)
+        if key == "n":
+            rows.append(f"  {'periods':12}{b:12d}{a:12d}{c:12d}")
+            continue
+        ratio1 = f"{a / b:11.2f}" if b > 0 else f"{'':11}"
+        ratio2 = f"{c / a:11.2f}" if a > 0 else f"{'':11}"
+        rows.append(f"  {key:12}{b:12.3f}{a:12.3f}{c:12.3f}{ratio1}{ratio2}")
+    rows.append(f"  {'overruns':12}{r.os_baseline.get('overruns', 0):12d}"
+                f"{r.idle.get('overruns', 0):12d}{r.busy.get('overruns', 0):12d}")
+    rows.append(f"  time.sleep: a bare thread at the same rate (this machine's own noise); busy: "
+                f"{r.inferences} detector inferences on a thread, median {r.inference_ms:.1f} ms")
     return "\n".join(rows)

@@ -21,7 +21,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
     loop = targets.add_parser("loop", help="speed-loop period error, idle vs busy detector")
     add_config_argument(loop, required=False)
-    loop.add_argument("--seconds", type=float, default=20.0, help="per phase")
+    loop.add_argument("--seconds", type=float, default=20.0,
+                      help="per phase (200 s = 10,000 periods at 50 Hz)")
     loop.add_argument("--json", action="store_true")
     loop.set_defaults(handler=_loop)
 
