@@ -31,9 +31,32 @@ def _stamp(context: MissionContext):
     return processor
 
 
+class _CurrentStream:
+    """Writes to whatever sys.stdout / sys.stderr is *now*: a logger must not keep a stream
+    that was swapped out and closed since (a test's capture, a redirect), or every later log
+    call, in any task, would raise."""
+
+    def __init__(self, name: str):
+        self.name = name
+
+    def write(self, text: str) -> int:
+        return getattr(sys, self.name).write(text)
+
+    def flush(self) -> None:
+        getattr(sys, self.name).flush()
+
+    def isatty(self) -> bool:
+        return getattr(sys, self.name).isatty()
+
+
 def configure_logging(fmt: LogFormat | None, context: MissionContext, level: str = "info",
                       stream: TextIO | None = None) -> None:
-    stream = stream or sys.stdout
+    """`stream` defaults to the process's stdout; sys.stdout / sys.stderr are followed
+    through later swaps."""
+    if stream is None or stream is sys.stdout:
+        stream = _CurrentStream("stdout")
+    elif stream is sys.stderr:
+        stream = _CurrentStream("stderr")
     if fmt is None:
         fmt = "console" if stream.isatty() else "json"
     renderer = (structlog.processors.JSONRenderer() if fmt == "json"

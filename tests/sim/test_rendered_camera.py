@@ -81,8 +81,7 @@ def test_the_rendered_obstacle_appears_where_the_ground_truth_detector_sees_it()
     ys, xs = np.nonzero(frame.instance_mask == ident)
     assert xs.min() >= box[0] - 1 and xs.max() <= box[2] + 1 and ys.max() <= box[3] + 1
 
-    truth = GroundTruthDetector(world, hfov_deg=cfg.camera.hfov_deg,
-                                camera_forward_m=cfg.camera.forward_offset_m)
+    truth = GroundTruthDetector(world)  # the camera's view and position from cfg.camera
     (seen,) = truth.detect(image)
     ob = world.obstacles[0]
     expected_bearing = math.atan2(ob.y - world.y, ob.x - (world.x + 0.15))
@@ -118,9 +117,10 @@ def test_a_walking_obstacle_is_drawn_where_it_is_now():
         clock[0] = t
         (s,) = live.detect(camera.read())
         seen.append(s.distance_m)
-    # it walked 1 m towards the robot; near face = centre - r, lens over the reference point
-    assert seen[0] == pytest.approx(3.5 - 0.2, abs=0.03)
-    assert seen[1] == pytest.approx(2.5 - 0.2, abs=0.03)
+    # it walked 1 m towards the robot; near face = centre - r, measured from the lens
+    lens = cfg.camera.forward_offset_m
+    assert seen[0] == pytest.approx(3.5 - 0.2 - lens, abs=0.03)
+    assert seen[1] == pytest.approx(2.5 - 0.2 - lens, abs=0.03)
 
 
 class _TruthModel:
