@@ -342,4 +342,4 @@ def test_a_robot_driver_that_cannot_be_built_closes_the_ones_before_it():
 
 def test_the_robot_refuses_an_untrained_detector():
     with pytest.raises(DeviceSetupError, match="detector.weights must name a trained"):
-        build_robot_devices(_robot_cfg(), RobotFactories())
+        build_robot_devices(_robot_cfg(weights=None), RobotFactories())

@@ -191,7 +191,8 @@ def test_grid_anchor_count_and_layout(fh: int, fw: int) -> None:
 def test_anchor_scales_follow_input_size() -> None:
     from alpha_n_daemon.detection.config import DetectorConfig
 
-    cfg = DetectorConfig(input_size=300)
+    # the paper's 128/256/512 at its 600 px input, scaled to a 300 px input
+    cfg = DetectorConfig(input_size=300, anchor_scales=(128.0, 256.0, 512.0))
     assert cfg.scaled_anchor_scales == pytest.approx((64.0, 128.0, 256.0))
     assert cfg.num_anchors == 9
 

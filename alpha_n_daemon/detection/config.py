@@ -1,7 +1,10 @@
 """`[detector]` config section: the Faster R-CNN / VGG16 object detection module (paper §5).
 
-Defaults describe the Raspberry Pi model (narrow VGG16 at a 224 px shorter side); the
-paper's full-size network is `width_multiplier = 1.0`, `input_size = 600`, `fc_width = 4096`.
+Defaults describe the shipped Raspberry Pi model (`alpha_n_daemon/models/`: VGG16-BN at
+width 0.25 and a 224 px shorter side, 100 proposals at test time); the paper's full-size
+network is `width_multiplier = 1.0`, `batch_norm = false`, `input_size = 600`,
+`fc_width = 4096`. `weights = "builtin"` (the default) loads the shipped model; None gives a
+freshly initialised (untrained) network.
 Every size that the reference design states at its 600 px input (anchor scales, the RPN's
 minimum proposal size) is given at `anchor_reference_size` and scaled by
 `input_size / anchor_reference_size`, so a model trained at 224 px keeps the same anchors
@@ -18,15 +21,18 @@ from pydantic import Field, ValidationInfo, field_validator, model_validator
 
 from alpha_n_daemon.config_base import StrictModel
 
+# The shipped model's classes: the seven obstacle classes the synthetic renderer draws.
+# Doors and wall corners are left out: they are never in the path (the renderer's `in_path`
+# is always False for them), so detecting them cannot change a stop decision, and they would
+# cost the small network capacity and mAP for nothing.
 DEFAULT_CLASSES: tuple[str, ...] = (
     "box",
     "chair",
     "bin",
     "person_legs",
-    "table",
-    "door",
-    "wall_corner",
+    "cone",
     "bag",
+    "table",
 )
 
 # Fields that define the network's shape: a checkpoint is only usable by a config that agrees
@@ -34,6 +40,7 @@ DEFAULT_CLASSES: tuple[str, ...] = (
 ARCHITECTURE_FIELDS: tuple[str, ...] = (
     "classes",
     "width_multiplier",
+    "batch_norm",
     "anchor_scales",
     "anchor_ratios",
     "roi_output_size",
@@ -65,18 +72,27 @@ class DetectorConfig(StrictModel):
     width_multiplier: float = Field(
         default=0.25, gt=0.0, le=4.0, description="VGG16 channel widths x this (1.0 = paper)"
     )
-    anchor_scales: tuple[float, ...] = (128.0, 256.0, 512.0)
+    batch_norm: bool = Field(
+        default=True,
+        description="BatchNorm after every backbone conv (VGG16-BN); false = the paper's VGG16",
+    )
+    # Paper: 128, 256, 512. Ours (80, 200, 500 at 600 px = 30, 75, 187 px at 224) span the
+    # synthetic objects' 15..230 px at 224 evenly in log scale; 128 would leave anything
+    # under ~40 px (a third of them) without a fitting anchor.
+    anchor_scales: tuple[float, ...] = (80.0, 200.0, 500.0)
     anchor_ratios: tuple[float, ...] = (0.5, 1.0, 2.0)
     anchor_reference_size: int = Field(default=600, ge=1)
     roi_output_size: int = Field(default=7, ge=1, le=32)
-    fc_width: int = Field(default=512, ge=8, description="width of the two fc layers (paper 4096)")
-    dropout: float = Field(default=0.5, ge=0.0, lt=1.0)
+    fc_width: int = Field(default=256, ge=8, description="width of the two fc layers (paper 4096)")
+    dropout: float = Field(default=0.25, ge=0.0, lt=1.0)
 
     # ------------------------------------------------------------------ proposals (RPN)
-    rpn_pre_nms_top_n_train: int = Field(default=12000, ge=1)
-    rpn_post_nms_top_n_train: int = Field(default=2000, ge=1)
-    rpn_pre_nms_top_n_test: int = Field(default=6000, ge=1)
-    rpn_post_nms_top_n_test: int = Field(default=300, ge=1)
+    # Reference design: 12000 / 2000 / 6000 / 300. A 224 px input has only ~2400 anchors,
+    # and 100 proposals at test time keep the head's cost small on the Pi.
+    rpn_pre_nms_top_n_train: int = Field(default=2000, ge=1)
+    rpn_post_nms_top_n_train: int = Field(default=600, ge=1)
+    rpn_pre_nms_top_n_test: int = Field(default=1000, ge=1)
+    rpn_post_nms_top_n_test: int = Field(default=100, ge=1)
     rpn_nms_iou: float = Field(default=0.7, gt=0.0, le=1.0)
     rpn_min_size: float = Field(
         default=16.0, ge=0.0, description="min proposal side at anchor_reference_size, px"
@@ -114,7 +130,11 @@ class DetectorConfig(StrictModel):
 
     # ------------------------------------------------------------------ runtime
     torch_threads: int = Field(default=2, ge=1, le=64)
-    weights: str | None = Field(default=None, description="checkpoint path (model.save_checkpoint)")
+    weights: str | None = Field(
+        default="builtin",
+        description="checkpoint path (model.save_checkpoint); \"builtin\": the shipped model; "
+        "None: untrained",
+    )
 
     # ------------------------------------------------------------------ validators
     @field_validator("classes")

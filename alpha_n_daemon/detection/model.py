@@ -69,7 +69,7 @@ class FasterRCNN(nn.Module):
     def __init__(self, cfg: DetectorConfig):
         super().__init__()
         self.cfg = cfg
-        self.backbone = VGG16Backbone(cfg.width_multiplier)
+        self.backbone = VGG16Backbone(cfg.width_multiplier, cfg.batch_norm)
         channels = self.backbone.out_channels
         self.anchor_generator = AnchorGenerator(
             cfg.scaled_anchor_scales, cfg.anchor_ratios, self.backbone.stride
@@ -371,15 +371,36 @@ def load_model(
     return model, cfg
 
 
+#: `DetectorConfig.weights` value that names the model shipped inside the package
+BUILTIN_WEIGHTS = "builtin"
+
+
+def builtin_weights_path() -> Path:
+    """The packaged model file (`alpha_n_daemon/models/detector.pt`)."""
+    return Path(__file__).resolve().parent.parent / "models" / "detector.pt"
+
+
+def resolve_weights(weights: str | Path | None) -> Path | None:
+    """The checkpoint file a `weights` setting names: None stays None (untrained),
+    "builtin" is the packaged model, anything else is a path."""
+    if weights is None:
+        return None
+    if str(weights) == BUILTIN_WEIGHTS:
+        return builtin_weights_path()
+    return Path(weights)
+
+
 def build_model(cfg: DetectorConfig) -> FasterRCNN:
-    """The model `cfg` describes: its `weights` loaded if set, else freshly initialised.
+    """The model `cfg` describes: its `weights` loaded if set (see `resolve_weights`),
+    else freshly initialised.
 
     Shape-defining fields must agree with the checkpoint's; the rest (thresholds, top-N)
     come from `cfg`, so post-processing can be tuned without retraining.
     """
-    if cfg.weights is None:
+    path = resolve_weights(cfg.weights)
+    if path is None:
         return FasterRCNN(cfg)
-    loaded, ckpt_cfg = load_model(cfg.weights)
+    loaded, ckpt_cfg = load_model(path)
     mismatched = [
         f for f in ARCHITECTURE_FIELDS if getattr(cfg, f) != getattr(ckpt_cfg, f)
     ]

@@ -2,6 +2,10 @@
 
 Plain conv + ReLU as in the reference design (no BatchNorm), built from
 `caffe_sizes.VGG16_LAYERS` so the size arithmetic and the network cannot drift apart.
+`batch_norm=True` puts a BatchNorm after every conv (the VGG16-BN variant): the paper starts
+from ImageNet weights, which are not available here, and a narrow plain VGG16 trained from
+scratch on two CPU cores does not converge in the time we have; BN does. At inference it is
+a per-channel affine (foldable into the conv), so it costs the Pi almost nothing.
 Max-pooling uses `ceil_mode=True`, which is Caffe's rounding (eq. 6). Channel widths are
 scaled by `width_multiplier` for the Raspberry Pi; 1.0 is the paper's 64..512.
 """
@@ -27,7 +31,7 @@ class VGG16Backbone(nn.Module):
 
     stride: int = VGG16_FEATURE_STRIDE
 
-    def __init__(self, width_multiplier: float = 1.0):
+    def __init__(self, width_multiplier: float = 1.0, batch_norm: bool = False):
         super().__init__()
         layers: OrderedDict[str, nn.Module] = OrderedDict()
         in_ch = 3
@@ -35,8 +39,11 @@ class VGG16Backbone(nn.Module):
             if spec.kind == "conv":
                 out_ch = scaled_width(spec.channels, width_multiplier)
                 layers[spec.name] = nn.Conv2d(
-                    in_ch, out_ch, spec.kernel, stride=spec.stride, padding=spec.pad
+                    in_ch, out_ch, spec.kernel, stride=spec.stride, padding=spec.pad,
+                    bias=not batch_norm,  # BN's shift makes a conv bias redundant
                 )
+                if batch_norm:
+                    layers["bn" + spec.name[4:]] = nn.BatchNorm2d(out_ch)
                 layers["relu" + spec.name[4:]] = nn.ReLU(inplace=True)
                 in_ch = out_ch
             else:
@@ -54,7 +61,8 @@ class VGG16Backbone(nn.Module):
         for m in self.modules():
             if isinstance(m, nn.Conv2d):
                 nn.init.kaiming_normal_(m.weight, mode="fan_out", nonlinearity="relu")
-                nn.init.zeros_(m.bias)
+                if m.bias is not None:
+                    nn.init.zeros_(m.bias)
 
     def forward(self, images: Tensor) -> Tensor:
         return self.body(images)

@@ -1,0 +1,489 @@
+"""`alpha-n detector train | evaluate | detect`: the obstacle detector's tools (paper §5).
+
+- `train`: SGD on synthetic scenes (default, `--synthetic N --seed S`) or labelled images
+  (`--voc DIR`, `--coco JSON --images DIR`), validation each epoch, early stopping,
+  checkpoints and resume, the Fig. 3 curves; `--model-out` copies the best model out.
+- `evaluate`: mAP@0.5 and per-class AP, Table 2's 2-fold table, Fig. 4's path-blocked
+  summary, PR and ROC PNGs (`--plots DIR`); `--json` prints the same numbers as JSON.
+- `detect`: run the configured model on image files; `--out` writes annotated images.
+
+The model architecture and thresholds come from the config's `[detector]` section (its
+defaults describe the shipped model); the camera geometry from `[camera]`, the robot's path
+half width from `[robot] radius_m` + 0.05 m.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import shutil
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from alpha_n_daemon.commands import CommandError, load_config_or_exit
+from alpha_n_daemon.config import RobotConfig
+from alpha_n_daemon.detection.camera_model import CameraConfig
+from alpha_n_daemon.detection.config import DetectorConfig
+
+#: lateral margin added to the robot's radius for "in the path" (metres)
+PATH_MARGIN_M = 0.05
+DEFAULT_PATH_LENGTH_M = 3.0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    parser = sub.add_parser("detector", help="train, evaluate or run the obstacle detector")
+    dsub = parser.add_subparsers(dest="detector_command", required=True, metavar="ACTION")
+    _register_train(dsub)
+    _register_evaluate(dsub)
+    _register_detect(dsub)
+
+
+# ---------------------------------------------------------------------------- shared options
+def _add_config(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--config", "-c", default=None, metavar="FILE",
+                   help="TOML config ([detector], [camera], [robot]); default: built-in defaults")
+
+
+def _add_data(p: argparse.ArgumentParser, default_n: int, default_seed: int) -> None:
+    g = p.add_argument_group("data (one source; synthetic by default)")
+    g.add_argument("--synthetic", type=int, default=None, metavar="N",
+                   help=f"render N synthetic scenes (default {default_n})")
+    g.add_argument("--seed", type=int, default=default_seed,
+                   help=f"synthetic scene seed (default {default_seed})")
+    g.add_argument("--voc", metavar="DIR", help="Pascal VOC folder")
+    g.add_argument("--coco", metavar="JSON", help="COCO instances file")
+    g.add_argument("--images", metavar="DIR", help="image folder of --coco")
+    g.add_argument("--skip-unknown", action="store_true",
+                   help="drop objects of classes the detector does not know (default: error)")
+    p.set_defaults(default_n=default_n)
+
+
+def _add_path(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--path-half-width", type=float, default=None, metavar="M",
+                   help="half width of the path rectangle (default: robot radius + 0.05 m)")
+    p.add_argument("--path-length", type=float, default=DEFAULT_PATH_LENGTH_M, metavar="M",
+                   help=f"length of the path rectangle ahead (default {DEFAULT_PATH_LENGTH_M})")
+
+
+@dataclass(frozen=True)
+class _Settings:
+    """The config sections these tools use (a full daemon config also needs a map)."""
+
+    detector: DetectorConfig
+    camera: CameraConfig
+    robot: RobotConfig
+
+
+def _load_cfg(path: str | None) -> _Settings:
+    if path is None:
+        return _Settings(DetectorConfig(), CameraConfig(), RobotConfig())
+    cfg = load_config_or_exit(path)
+    return _Settings(cfg.detector, cfg.camera, cfg.robot)
+
+
+def _path_geometry(args: argparse.Namespace, cfg: _Settings) -> Any:
+    from alpha_n_daemon.detection.evaluate import PathGeometry
+
+    half = args.path_half_width
+    if half is None:
+        half = cfg.robot.radius_m + PATH_MARGIN_M
+    try:
+        return PathGeometry(half, args.path_length)
+    except ValueError as exc:
+        raise CommandError(str(exc)) from None
+
+
+def _set_threads(n: int) -> None:
+    import torch
+
+    torch.set_num_threads(n)
+    try:
+        torch.set_num_interop_threads(1)
+    except RuntimeError:
+        pass
+
+
+def _camera(cfg: _Settings) -> Any:
+    from alpha_n_daemon.detection.camera_model import CameraModel
+
+    return CameraModel(cfg.camera)
+
+
+def _synthetic(n: int, seed: int, cfg: _Settings, path: Any, classes: Sequence[str]) -> Any:
+    """Synthetic scenes of `classes` (the model's), rendered with the configured camera and
+    path rectangle, so their `path_blocked` flags mean what the evaluated decision tests."""
+    from alpha_n_daemon.detection.synth import RENDERABLE_CLASSES, SyntheticDataset
+
+    bad = [c for c in classes if c not in RENDERABLE_CLASSES]
+    if bad:
+        raise CommandError(
+            f"[detector] classes {bad} cannot be rendered synthetically; use --voc/--coco "
+            f"or choose from {', '.join(RENDERABLE_CLASSES)}"
+        )
+    cam = _camera(cfg)
+    return SyntheticDataset(
+        n, seed, classes, (cam.width, cam.height), cam,
+        path_half_width_m=path.half_width_m, path_length_m=path.length_m,
+    )
+
+
+def _real_samples(args: argparse.Namespace, classes: Sequence[str]) -> list[Any] | None:
+    """Samples of `classes` from --voc / --coco, or None when neither was given."""
+    from alpha_n_daemon.detection.datasets import DatasetError, load_coco, load_voc
+
+    if args.voc and args.coco:
+        raise CommandError("give one of --voc and --coco, not both")
+    if args.synthetic is not None and (args.voc or args.coco):
+        raise CommandError("--synthetic cannot be combined with --voc/--coco")
+    unknown = "skip" if args.skip_unknown else "error"
+    try:
+        if args.voc:
+            return load_voc(args.voc, classes=classes, unknown=unknown)
+        if args.coco:
+            return load_coco(args.coco, args.images, classes=classes, unknown=unknown)
+    except DatasetError as exc:
+        raise CommandError(str(exc)) from None
+    if args.images:
+        raise CommandError("--images needs --coco")
+    return None
+
+
+# ---------------------------------------------------------------------------- train
+def _register_train(dsub: argparse._SubParsersAction) -> None:
+    p = dsub.add_parser("train", help="train the detector (SGD, early stopping)")
+    _add_config(p)
+    _add_data(p, default_n=2000, default_seed=0)
+    p.add_argument("--val", type=int, default=300, metavar="N",
+                   help="synthetic validation scenes, seed SEED + 1 (default 300)")
+    p.add_argument("--val-fraction", type=float, default=0.1,
+                   help="share of --voc/--coco images held out for validation (default 0.1)")
+    p.add_argument("--out", default="runs/detector", metavar="DIR",
+                   help="checkpoints and curves (default runs/detector)")
+    p.add_argument("--model-out", metavar="FILE", help="copy the best model here at the end")
+    p.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
+    p.add_argument("--epochs", type=int, default=30, help="at most this many (default 30)")
+    p.add_argument("--steps-per-epoch", type=int, default=None,
+                   help="SGD steps between validations (default: one pass over the data)")
+    p.add_argument("--batch-size", type=int, default=4)
+    p.add_argument("--lr", type=float, default=0.0075, help="learning rate (paper: 0.0075)")
+    p.add_argument("--momentum", type=float, default=0.9)
+    p.add_argument("--weight-decay", type=float, default=5e-4)
+    p.add_argument("--warmup-steps", type=int, default=200)
+    p.add_argument("--schedule", choices=["cosine", "constant"], default="cosine")
+    p.add_argument("--monitor", choices=["map50", "accuracy"], default="map50",
+                   help="validation metric for the best epoch and early stopping")
+    p.add_argument("--patience", type=int, default=3,
+                   help="epochs without improvement before stopping (default 3)")
+    p.add_argument("--min-delta", type=float, default=0.002,
+                   help="smallest change that counts as an improvement (default 0.002)")
+    p.add_argument("--no-flip", action="store_true", help="no horizontal-flip augmentation")
+    p.add_argument("--max-minutes", type=float, default=None,
+                   help="stop cleanly after this much wall time")
+    p.add_argument("--threads", type=int, default=None,
+                   help="torch threads (default: [detector] torch_threads)")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    _add_path(p)
+    p.set_defaults(handler=run_train)
+
+
+def run_train(args: argparse.Namespace) -> int:
+    cfg = _load_cfg(args.config)
+    _set_threads(args.threads or cfg.detector.torch_threads)
+    from alpha_n_daemon.detection.model import FasterRCNN, load_model
+    from alpha_n_daemon.detection.train import TrainOptions, Trainer, prepare_samples
+
+    path = _path_geometry(args, cfg)
+    # Training starts from a fresh network: the configured `weights` are what we replace.
+    dcfg = cfg.detector.model_copy(update={"weights": None})
+    progress = not args.quiet
+    t_start = time.monotonic()
+    real = _real_samples(args, dcfg.classes)
+    unknown = "skip" if args.skip_unknown else "error"
+    if real is None:
+        n = args.synthetic if args.synthetic is not None else args.default_n
+        if n < 1 or args.val < 1:
+            raise CommandError("--synthetic and --val must be >= 1")
+        train_ds = _synthetic(n, args.seed, cfg, path, dcfg.classes)
+        val_ds = _synthetic(args.val, args.seed + 1, cfg, path, dcfg.classes)
+        train_set = prepare_samples(train_ds, dcfg, progress=progress, desc="rendering train",
+                                    total=len(train_ds))
+        val_set = prepare_samples(val_ds, dcfg, progress=progress, desc="rendering val",
+                                  total=len(val_ds))
+        data = {"source": "synthetic", "n_train": n, "seed": args.seed,
+                "n_val": args.val, "val_seed": args.seed + 1}
+    else:
+        if not 0 < args.val_fraction < 1:
+            raise CommandError("--val-fraction must be between 0 and 1")
+        order = np.random.default_rng(args.seed).permutation(len(real))
+        n_val = max(1, round(len(real) * args.val_fraction))
+        if len(real) - n_val < 1:
+            raise CommandError(f"only {len(real)} images: too few to hold out a validation set")
+        samples = prepare_samples([real[i] for i in order], dcfg, unknown=unknown,
+                                  progress=progress, desc="loading", total=len(real))
+        val_set, train_set = samples[:n_val], samples[n_val:]
+        data = {"source": args.voc or args.coco, "n_train": len(train_set),
+                "n_val": len(val_set), "split_seed": args.seed}
+    try:
+        options = TrainOptions(
+            epochs=args.epochs, batch_size=args.batch_size, lr=args.lr, momentum=args.momentum,
+            weight_decay=args.weight_decay, warmup_steps=args.warmup_steps,
+            lr_schedule=args.schedule, steps_per_epoch=args.steps_per_epoch,
+            flip=not args.no_flip, monitor=args.monitor, patience=args.patience,
+            min_delta=args.min_delta, max_minutes=args.max_minutes, seed=args.seed,
+        )
+    except ValueError as exc:
+        raise CommandError(str(exc)) from None
+    print(f"data ready in {time.monotonic() - t_start:.0f}s: {len(train_set)} train, "
+          f"{len(val_set)} validation images", file=sys.stderr)
+    trainer = Trainer(
+        FasterRCNN(dcfg), train_set, val_set, options, args.out, camera=_camera(cfg),
+        path=path, progress=progress, log=lambda line: print(line, file=sys.stderr, flush=True),
+        metadata={"data": data, "path_half_width_m": path.half_width_m,
+                  "path_length_m": path.length_m},
+    )
+    try:
+        result = trainer.run(resume=args.resume)
+    except (FileNotFoundError, ValueError) as exc:
+        raise CommandError(str(exc)) from None
+    print(f"stopped ({result.stop_reason}) after {len(result.history)} epochs, "
+          f"{result.seconds / 60:.1f} min; best epoch {result.best_epoch} "
+          f"({args.monitor} {result.best_metric:.4f})")
+    print(f"best model: {result.best_path}")
+    if result.curve_path is not None:
+        print(f"training curves: {result.curve_path}")
+    if args.model_out:
+        dest = Path(args.model_out)
+        dest.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(result.best_path, dest)
+        load_model(dest)  # the copy must load as a model
+        print(f"copied to {dest} ({dest.stat().st_size / 1e6:.2f} MB)")
+    print(f"total time {(time.monotonic() - t_start) / 60:.1f} min")
+    return 0
+
+
+# ---------------------------------------------------------------------------- evaluate
+def _register_evaluate(dsub: argparse._SubParsersAction) -> None:
+    p = dsub.add_parser("evaluate", help="mAP, Table 2 folds and path-blocked ROC on held-out data")
+    _add_config(p)
+    _add_data(p, default_n=500, default_seed=1000)
+    p.add_argument("--weights", metavar="FILE",
+                   help="checkpoint to evaluate (default: the config's, i.e. the shipped model)")
+    p.add_argument("--score-threshold", type=float, default=None,
+                   help="operating threshold (default: [detector] score_threshold)")
+    p.add_argument("--plots", metavar="DIR", help="write pr_curves.png and roc.png here")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--threads", type=int, default=None)
+    _add_path(p)
+    p.set_defaults(handler=run_evaluate)
+
+
+#: detections kept for the PR/ROC curves, below any sensible operating threshold
+CURVE_SCORE_FLOOR = 0.05
+
+
+def _model_from(cfg: _Settings, weights: str | None, from_config_file: bool) -> Any:
+    """The model to run: `--weights` with its own architecture when no config file was
+    given, else the config's `[detector]` (with `--weights` replacing its `weights`)."""
+    from alpha_n_daemon.detection.model import build_model, load_model
+
+    try:
+        if weights is not None and not from_config_file:
+            return load_model(weights)[0]
+        dcfg = cfg.detector
+        if weights is not None:
+            dcfg = dcfg.model_copy(update={"weights": weights})
+        if dcfg.weights is None:
+            raise CommandError("[detector] weights is not set: nothing trained to run "
+                               "(give --weights FILE)")
+        return build_model(dcfg)
+    except (FileNotFoundError, ValueError) as exc:
+        raise CommandError(str(exc)) from None
+
+
+def run_evaluate(args: argparse.Namespace) -> int:
+    cfg = _load_cfg(args.config)
+    _set_threads(args.threads or cfg.detector.torch_threads)
+    from alpha_n_daemon.detection.evaluate import evaluate_records, format_report
+    from alpha_n_daemon.detection.train import predict_records, prepare_samples
+
+    path = _path_geometry(args, cfg)
+    model = _model_from(cfg, args.weights, args.config is not None)
+    dcfg = model.cfg
+    threshold = dcfg.score_threshold if args.score_threshold is None else args.score_threshold
+    if not 0 <= threshold <= 1:
+        raise CommandError(f"--score-threshold must be in [0, 1], got {threshold}")
+    real = _real_samples(args, dcfg.classes)
+    if real is None:
+        n = args.synthetic if args.synthetic is not None else args.default_n
+        if n < 1:
+            raise CommandError("--synthetic must be >= 1")
+        source: Any = _synthetic(n, args.seed, cfg, path, dcfg.classes)
+        total = n
+    else:
+        source, total = real, len(real)
+    unknown = "skip" if args.skip_unknown else "error"
+    samples = prepare_samples(source, dcfg, unknown=unknown, progress=not args.json,
+                              desc="loading", total=total)
+    t0 = time.monotonic()
+    records = predict_records(model, samples, min(CURVE_SCORE_FLOOR, threshold))
+    seconds = time.monotonic() - t0
+    report = evaluate_records(records, dcfg.classes, _camera(cfg), path, threshold)
+    plots = {}
+    if args.plots:
+        from alpha_n_daemon.detection.plots import plot_pr_curves, plot_roc
+
+        out = Path(args.plots)
+        plots["pr_curves"] = str(plot_pr_curves(report.map_result, out / "pr_curves.png"))
+        if report.path is not None:
+            plots["roc"] = str(plot_roc(report.path_truth, report.path_score, report.path.auc,
+                                        out / "roc.png"))
+    if args.json:
+        d = report.as_dict()
+        d["plots"] = plots
+        d["seconds_per_image"] = seconds / max(1, len(records))
+        print(json.dumps(_finite(d)))
+        return 0
+    print(format_report(report))
+    print(f"\n{seconds / max(1, len(records)) * 1000:.1f} ms per image (inference)")
+    for name, p in plots.items():
+        print(f"{name}: {p}")
+    return 0
+
+
+def _finite(obj: Any) -> Any:
+    """NaN/inf -> None so the output is strict JSON."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: _finite(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_finite(v) for v in obj]
+    return obj
+
+
+# ---------------------------------------------------------------------------- detect
+def _register_detect(dsub: argparse._SubParsersAction) -> None:
+    p = dsub.add_parser("detect", help="run the detector on image files")
+    _add_config(p)
+    p.add_argument("images", nargs="+", metavar="IMAGE")
+    p.add_argument("--weights", metavar="FILE", help="checkpoint (default: the configured one)")
+    p.add_argument("--score-threshold", type=float, default=None)
+    p.add_argument("--out", metavar="PATH",
+                   help="annotated image (one input) or folder (several inputs)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--threads", type=int, default=None)
+    _add_path(p)
+    p.set_defaults(handler=run_detect)
+
+
+def run_detect(args: argparse.Namespace) -> int:
+    import cv2
+
+    cfg = _load_cfg(args.config)
+    _set_threads(args.threads or cfg.detector.torch_threads)
+    from alpha_n_daemon.detection.evaluate import box_ground_footprint, path_blocked_decision
+    from alpha_n_daemon.detection.evaluate import run_detector
+
+    path = _path_geometry(args, cfg)
+    model = _model_from(cfg, args.weights, args.config is not None)
+    threshold = model.cfg.score_threshold if args.score_threshold is None \
+        else args.score_threshold
+    camera = _camera(cfg)
+    results = []
+    for name in args.images:
+        img = cv2.imread(name, cv2.IMREAD_COLOR)
+        if img is None:
+            raise CommandError(f"{name}: cannot read image (missing or not an image)")
+        t0 = time.monotonic()
+        boxes, scores, labels = run_detector(model, [img], threshold)[0]
+        ms = (time.monotonic() - t0) * 1000
+        h, w = img.shape[:2]
+        cam = camera if (w, h) == (camera.width, camera.height) else camera.with_image_size(w, h)
+        decision = path_blocked_decision(boxes, scores, cam, path, threshold)
+        dets = []
+        for b, s, lb, inside in zip(boxes, scores, labels, decision.in_path):
+            fp = box_ground_footprint(b, cam)
+            dets.append({
+                "class": model.cfg.label_name(int(lb)), "score": float(s),
+                "box": [round(float(v), 1) for v in b],
+                "distance_m": None if fp is None else round(fp.distance_m, 3),
+                "bearing_deg": None if fp is None else round(math.degrees(fp.bearing_rad), 1),
+                "in_path": bool(inside),
+            })
+        results.append({"image": name, "width": w, "height": h, "detections": dets,
+                        "path_blocked": decision.blocked, "ms": round(ms, 1), "_img": img})
+    written = _write_annotated(args.out, results) if args.out else []
+    if args.json:
+        print(json.dumps({
+            "score_threshold": threshold,
+            "path": {"half_width_m": path.half_width_m, "length_m": path.length_m},
+            "images": [{k: v for k, v in r.items() if k != "_img"} for r in results],
+            "written": written,
+        }))
+        return 0
+    for r in results:
+        state = "BLOCKED" if r["path_blocked"] else "clear"
+        print(f"{r['image']}: {len(r['detections'])} detections, path {state} ({r['ms']} ms)")
+        for d in r["detections"]:
+            where = ("beyond the horizon" if d["distance_m"] is None
+                     else f"{d['distance_m']:.2f} m at {d['bearing_deg']:+.1f} deg")
+            box = ", ".join(f"{v:.0f}" for v in d["box"])
+            print(f"  {d['class']:<12} {d['score']:.3f}  box [{box}]  {where}"
+                  f"{'  in path' if d['in_path'] else ''}")
+    for p in written:
+        print(f"wrote {p}")
+    return 0
+
+
+def _write_annotated(out: str, results: Sequence[dict[str, Any]]) -> list[str]:
+    """Draw boxes (red: in the path, green: not) and the verdict; return the paths written."""
+    import cv2
+
+    dest = Path(out)
+    if len(results) == 1 and dest.suffix.lower() in (".png", ".jpg", ".jpeg", ".bmp"):
+        targets = [dest]
+    else:
+        if dest.suffix and dest.exists() and not dest.is_dir():
+            raise CommandError(f"--out {dest}: several images need a folder, not a file")
+        dest.mkdir(parents=True, exist_ok=True)
+        targets = [dest / (Path(r["image"]).stem + "_detections.png") for r in results]
+    written = []
+    for r, target in zip(results, targets):
+        img = r["_img"].copy()
+        for d in r["detections"]:
+            x1, y1, x2, y2 = (int(round(v)) for v in d["box"])
+            colour = (0, 0, 255) if d["in_path"] else (0, 200, 0)
+            cv2.rectangle(img, (x1, y1), (max(x1, x2 - 1), max(y1, y2 - 1)), colour, 1)
+            cv2.putText(img, f"{d['class']} {d['score']:.2f}", (x1 + 1, max(9, y1 + 9)),
+                        cv2.FONT_HERSHEY_PLAIN, 0.7, colour, 1)
+        verdict = "PATH BLOCKED" if r["path_blocked"] else "path clear"
+        cv2.putText(img, verdict, (4, img.shape[0] - 6), cv2.FONT_HERSHEY_PLAIN, 0.9,
+                    (0, 0, 255) if r["path_blocked"] else (0, 200, 0), 1)
+        target.parent.mkdir(parents=True, exist_ok=True)
+        if not cv2.imwrite(str(target), img):
+            raise CommandError(f"{target}: could not write the annotated image")
+        written.append(str(target))
+    return written
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """`python -m alpha_n_daemon.commands.detector ACTION ...` = `alpha-n detector ACTION ...`."""
+    parser = argparse.ArgumentParser(prog="alpha-n")
+    register(parser.add_subparsers(dest="command", required=True))
+    args = parser.parse_args(["detector", *(sys.argv[1:] if argv is None else argv)])
+    try:
+        return int(args.handler(args) or 0)
+    except CommandError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return exc.code
+
+
+if __name__ == "__main__":
+    sys.exit(main())
