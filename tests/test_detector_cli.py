@@ -136,6 +136,32 @@ def test_train_command_smoke(capsys: pytest.CaptureFixture[str], tmp_path: Path)
     assert (tmp_path / "m.pt").is_file() and (tmp_path / "run" / "training_curves.png").is_file()
 
 
+def test_train_from_init_weights_keeps_their_architecture(
+        capsys: pytest.CaptureFixture[str], tiny_weights: Path, tmp_path: Path) -> None:
+    from alpha_n_daemon.detection.model import load_checkpoint
+
+    code, out, err = run_cli(
+        capsys, "train", "--init-weights", str(tiny_weights), "--synthetic", "4", "--val", "2",
+        "--epochs", "1", "--steps-per-epoch", "1", "--batch-size", "2", "--out",
+        str(tmp_path / "run"), "--model-out", str(tmp_path / "m.pt"), "--quiet",
+        "--threads", "1")
+    assert code == 0, err
+    before, cfg_before, _ = load_checkpoint(tiny_weights)
+    after, cfg_after, extra = load_checkpoint(tmp_path / "m.pt")
+    # no --config: the built-in defaults would be a different network; the start's is kept
+    assert cfg_after == cfg_before and cfg_after.classes == ("box", "cone")
+    assert extra["data"]["init_weights"] == str(tiny_weights)
+    w0, w1 = before.state_dict(), after.state_dict()
+    assert w0.keys() == w1.keys()
+    assert any(not torch.equal(w0[k], w1[k]) for k in w0)  # it trained from there
+
+    code, _, err = run_cli(capsys, "train", "--init-weights", str(tiny_weights), "--resume",
+                           "--out", str(tmp_path / "run"))
+    assert code != 0 and "exclude each other" in err
+    code, _, err = run_cli(capsys, "train", "--init-weights", str(tmp_path / "nope.pt"))
+    assert code != 0 and "--init-weights" in err and "not found" in err
+
+
 _TINY_CONFIG = """
 [map]
 cell_size_m = 1.0

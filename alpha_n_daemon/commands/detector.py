@@ -168,6 +168,9 @@ def _register_train(dsub: argparse._SubParsersAction) -> None:
                    help="checkpoints and curves (default runs/detector)")
     p.add_argument("--model-out", metavar="FILE", help="copy the best model here at the end")
     p.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
+    p.add_argument("--init-weights", metavar="FILE",
+                   help="start from this trained model (its architecture and weights) with a "
+                        "new schedule: fine-tuning, or a warm restart of a finished run")
     p.add_argument("--epochs", type=int, default=30, help="at most this many (default 30)")
     p.add_argument("--steps-per-epoch", type=int, default=None,
                    help="SGD steps between validations (default: one pass over the data)")
@@ -200,8 +203,20 @@ def run_train(args: argparse.Namespace) -> int:
     from alpha_n_daemon.detection.train import TrainOptions, Trainer, prepare_samples
 
     path = _path_geometry(args, cfg)
-    # Training starts from a fresh network: the configured `weights` are what we replace.
-    dcfg = cfg.detector.model_copy(update={"weights": None})
+    if args.init_weights and args.resume:
+        raise CommandError("--init-weights and --resume exclude each other: --resume "
+                           "continues OUT/last.pt with its own schedule")
+    initial = None
+    if args.init_weights:
+        try:
+            initial = load_model(args.init_weights)[0]
+        except (FileNotFoundError, ValueError) as exc:
+            raise CommandError(f"--init-weights: {exc}") from None
+        initial.train()
+        dcfg = initial.cfg
+    else:
+        # Training starts from a fresh network: the configured `weights` are what we replace.
+        dcfg = cfg.detector.model_copy(update={"weights": None})
     progress = not args.quiet
     t_start = time.monotonic()
     real = _real_samples(args, dcfg.classes)
@@ -230,6 +245,8 @@ def run_train(args: argparse.Namespace) -> int:
         val_set, train_set = samples[:n_val], samples[n_val:]
         data = {"source": args.voc or args.coco, "n_train": len(train_set),
                 "n_val": len(val_set), "split_seed": args.seed}
+    if args.init_weights:
+        data["init_weights"] = str(args.init_weights)
     try:
         options = TrainOptions(
             epochs=args.epochs, batch_size=args.batch_size, lr=args.lr, momentum=args.momentum,
@@ -243,7 +260,7 @@ def run_train(args: argparse.Namespace) -> int:
     print(f"data ready in {time.monotonic() - t_start:.0f}s: {len(train_set)} train, "
           f"{len(val_set)} validation images", file=sys.stderr)
     trainer = Trainer(
-        FasterRCNN(dcfg), train_set, val_set, options, args.out, camera=_camera(cfg),
+        initial if initial is not None else FasterRCNN(dcfg), train_set, val_set, options, args.out, camera=_camera(cfg),
         path=path, progress=progress, log=lambda line: print(line, file=sys.stderr, flush=True),
         metadata={"data": data, "path_half_width_m": path.half_width_m,
                   "path_length_m": path.length_m},
