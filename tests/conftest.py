@@ -3,8 +3,22 @@
 from __future__ import annotations
 
 import sys
+from collections.abc import Iterator
+
+import pytest
 
 from alpha_n_daemon.runtime.logging import configure_logging
 from alpha_n_daemon.tasks.executor import MissionContext
 
 configure_logging("console", MissionContext(), "warning", stream=sys.stderr)
+
+
+@pytest.fixture
+def one_torch_thread() -> Iterator[None]:
+    """One intra-op torch thread: deterministic sums and no fight over the shared cores."""
+    import torch  # here, not at the top: most of the suite never needs torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)

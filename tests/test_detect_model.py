@@ -28,13 +28,7 @@ from alpha_n_daemon.detection.roi_pool import roi_pool
 from alpha_n_daemon.detection.rpn import assign_anchor_targets
 
 
-@pytest.fixture(autouse=True)
-def _one_torch_thread():
-    """One intra-op thread: deterministic sums and no fight over the shared cores."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 # ---------------------------------------------------------------------- RoI pooling

@@ -17,13 +17,7 @@ from alpha_n_daemon.detection.caffe_sizes import (
 from alpha_n_daemon.detection.vgg import VGG16Backbone, scaled_width
 
 
-@pytest.fixture(autouse=True)
-def _one_torch_thread():
-    """One intra-op thread: deterministic sums and no fight over the shared cores."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def test_eq5_hand_values() -> None:
