@@ -19,7 +19,6 @@ from alpha_n_daemon.detection.boxes import (
     remove_small_boxes,
 )
 
-
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 

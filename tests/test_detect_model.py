@@ -27,7 +27,6 @@ from alpha_n_daemon.detection.model import (
 from alpha_n_daemon.detection.roi_pool import roi_pool
 from alpha_n_daemon.detection.rpn import assign_anchor_targets
 
-
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 

@@ -16,7 +16,6 @@ from alpha_n_daemon.detection.caffe_sizes import (
 )
 from alpha_n_daemon.detection.vgg import VGG16Backbone, scaled_width
 
-
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 

@@ -14,7 +14,11 @@ import torch
 from alpha_n_daemon.commands import detector as detector_cmd
 from alpha_n_daemon.detection.config import DetectorConfig
 from alpha_n_daemon.detection.evaluate import iou_matrix
-from alpha_n_daemon.detection.model import FasterRCNN, builtin_weights_path, save_checkpoint
+from alpha_n_daemon.detection.model import (
+    FasterRCNN,
+    builtin_weights_path,
+    save_checkpoint,
+)
 from alpha_n_daemon.detection.synth import SyntheticDataset
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
@@ -140,7 +144,7 @@ def test_train_from_init_weights_keeps_their_architecture(
         capsys: pytest.CaptureFixture[str], tiny_weights: Path, tmp_path: Path) -> None:
     from alpha_n_daemon.detection.model import load_checkpoint
 
-    code, out, err = run_cli(
+    code, _, err = run_cli(
         capsys, "train", "--init-weights", str(tiny_weights), "--synthetic", "4", "--val", "2",
         "--epochs", "1", "--steps-per-epoch", "1", "--batch-size", "2", "--out",
         str(tmp_path / "run"), "--model-out", str(tmp_path / "m.pt"), "--quiet",

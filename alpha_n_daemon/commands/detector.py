@@ -200,7 +200,7 @@ def run_train(args: argparse.Namespace) -> int:
     cfg = _load_cfg(args.config)
     _set_threads(args.threads or cfg.detector.torch_threads)
     from alpha_n_daemon.detection.model import FasterRCNN, load_model
-    from alpha_n_daemon.detection.train import TrainOptions, Trainer, prepare_samples
+    from alpha_n_daemon.detection.train import Trainer, TrainOptions, prepare_samples
 
     path = _path_geometry(args, cfg)
     if args.init_weights and args.resume:
@@ -405,8 +405,11 @@ def run_detect(args: argparse.Namespace) -> int:
 
     cfg = _load_cfg(args.config)
     _set_threads(args.threads or cfg.detector.torch_threads)
-    from alpha_n_daemon.detection.evaluate import box_ground_footprint, path_blocked_decision
-    from alpha_n_daemon.detection.evaluate import run_detector
+    from alpha_n_daemon.detection.evaluate import (
+        box_ground_footprint,
+        path_blocked_decision,
+        run_detector,
+    )
 
     path = _path_geometry(args, cfg)
     model = _model_from(cfg, args.weights, args.config is not None)
