@@ -67,6 +67,10 @@ class Sighting:
     bearing_rad: float
     distance_m: float  # ground distance from the camera to the obstacle's near edge
     width_m: float  # across the line of sight
+    #: (right, left) lateral offsets of its sides from the robot's centre line, metres,
+    #: when the source knows them better than centre +/- width / 2 (the detector: a box's
+    #: side edges show the far corners, see `CameraModel.lateral_behind`)
+    lateral_span_m: tuple[float, float] | None = None
 
 
 @dataclass(frozen=True, slots=True)

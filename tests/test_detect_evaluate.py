@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from alpha_n_daemon.detection.camera_model import CameraModel
+from alpha_n_daemon.detection.camera_model import CameraConfig, CameraModel
 from alpha_n_daemon.detection.evaluate import (
     PathGeometry,
     binary_summary,
@@ -142,7 +142,8 @@ def _box_on_floor(cam: CameraModel, forward: float, left: float, right: float,
 
 
 def test_box_ground_footprint_inverts_the_camera() -> None:
-    cam = CameraModel.default()
+    # a thin object (obstacle_depth_m = 0): its sides are where the bottom edge's ends are
+    cam = CameraModel(CameraConfig(obstacle_depth_m=0.0))
     box = _box_on_floor(cam, 1.5, 0.30, 0.10)
     fp = box_ground_footprint(box, cam)
     assert fp is not None
@@ -154,6 +155,24 @@ def test_box_ground_footprint_inverts_the_camera() -> None:
     assert fp.distance_m == pytest.approx(d) and fp.bearing_rad == pytest.approx(brg)
     above = [100, 10, 120, cam.horizon_v - 1]  # bottom edge above the horizon
     assert box_ground_footprint(above, cam) is None
+
+
+def test_box_sides_are_taken_obstacle_depth_behind_the_near_edge() -> None:
+    # The side edges of a deep object's box are its far corners: the floor under them lies
+    # obstacle_depth_m further on along the same rays, so lateral offsets grow by
+    # (forward + depth) / forward from the lens (here the lens is the reference point).
+    cam = CameraModel(CameraConfig(obstacle_depth_m=0.3))
+    thin = CameraModel(CameraConfig(obstacle_depth_m=0.0))
+    box = _box_on_floor(thin, 1.5, 0.30, 0.10)
+    fp, fp_thin = box_ground_footprint(box, cam), box_ground_footprint(box, thin)
+    assert fp is not None and fp_thin is not None
+    scale = (fp_thin.forward_m + 0.3) / fp_thin.forward_m
+    assert fp.lateral_min_m == pytest.approx(fp_thin.lateral_min_m * scale, rel=0.02)
+    assert fp.lateral_max_m == pytest.approx(fp_thin.lateral_max_m * scale, rel=0.02)
+    assert (fp.forward_m, fp.distance_m) == (fp_thin.forward_m, fp_thin.distance_m)
+    # a box straddling the centre line stays on both sides of it
+    ahead = box_ground_footprint(_box_on_floor(thin, 1.5, 0.05, -0.05), cam)
+    assert ahead is not None and ahead.lateral_min_m < 0 < ahead.lateral_max_m
 
 
 def test_box_in_path_rules() -> None:
@@ -183,7 +202,9 @@ def test_path_decision_uses_threshold_and_best_in_path_score() -> None:
 
 def test_decision_agrees_with_renderer_ground_truth() -> None:
     # Fed the renderer's own boxes, the decision must reproduce its in_path flags for
-    # nearly every object (the box only shows the near edge of the footprint).
+    # nearly every object. Taking the box's sides at its bottom edge's distance
+    # (obstacle_depth_m = 0) agrees on 96.5% of these objects and 92.5% of the images; the
+    # default 0.3 m depth on all 86 objects and all 40 images.
     ds = SyntheticDataset(40, seed=11, path_half_width_m=0.20, path_length_m=3.0)
     path = PathGeometry(0.20, 3.0)
     agree = total = 0
@@ -195,8 +216,8 @@ def test_decision_agrees_with_renderer_ground_truth() -> None:
         total += len(f)
         blocked_ok += d.blocked == f.path_blocked
     assert total > 60
-    assert agree / total >= 0.93
-    assert blocked_ok / len(ds) >= 0.9
+    assert agree / total >= 0.98
+    assert blocked_ok / len(ds) >= 0.97
 
 
 def test_report_text_and_dict() -> None:

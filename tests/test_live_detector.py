@@ -84,6 +84,12 @@ def test_box_bottom_edge_gives_distance_bearing_and_width_from_the_lens(x, y):
                           floor_point_of_pixel(CAM, box[2], box[3]))
     assert s.width_m == pytest.approx(math.hypot(lx - rx, ly - ry), abs=1e-6)
     assert s.width_m > 0.05  # 24 px at these ranges is a real width, not a rounding error
+    # the sides: the box's side edges show the far corners, on the same rays from the lens
+    # obstacle_depth_m further ahead: lateral offsets grow by (ahead + depth) / ahead
+    d = CAM.obstacle_depth_m
+    right, left = s.lateral_span_m
+    assert right == pytest.approx(min(ly * (lx + d) / lx, ry * (rx + d) / rx), abs=1e-6)
+    assert left == pytest.approx(max(ly * (lx + d) / lx, ry * (rx + d) / rx), abs=1e-6)
 
 
 def test_doors_corners_far_and_sky_boxes_are_not_obstacles_and_nearest_comes_first():
@@ -139,8 +145,9 @@ def test_from_config_builds_the_faster_rcnn_with_the_configured_threads():
 def test_the_daemons_path_rule_agrees_with_the_evaluations_path_decision():
     """perception.path_assessment (the daemon, on Sightings) and
     detection.evaluate.path_blocked_decision (the ROC metric, on boxes) are one rule: in the
-    path when the bottom edge's floor span reaches within the half-width of the centre line,
-    within the length ahead. They place the floor line half a pixel apart (evaluate uses the
+    path when the obstacle's sides (on the rays through the bottom edge's ends,
+    obstacle_depth_m behind it) reach within the half-width of the centre line, within the
+    length ahead. They place the floor line half a pixel apart (evaluate uses the
     centre of the box's last pixel row, the daemon the box's bottom edge), so boxes within
     a few centimetres of the path's edges are left out of the comparison."""
     from alpha_n_daemon.detection.camera_model import CameraModel
@@ -162,8 +169,10 @@ def test_the_daemons_path_rule_agrees_with_the_evaluations_path_decision():
     compared = agreed = 0
     for box, evaluated in zip(boxes, decision.in_path):
         s = box_to_sighting(box, "box", 1.0, cam)
-        forward, lateral = forward_and_lateral(s)
-        if abs(forward - length) < 0.1 or abs(abs(lateral) - 0.5 * s.width_m - half_width) < 0.03:
+        forward, _ = forward_and_lateral(s)
+        right, left = s.lateral_span_m
+        inner = 0.0 if right <= 0 <= left else min(abs(right), abs(left))
+        if abs(forward - length) < 0.1 or abs(inner - half_width) < 0.03:
             continue
         daemon = in_corridor(s, half_width) and forward <= length
         compared += 1

@@ -51,6 +51,14 @@ class CameraConfig(StrictModel):
         description="lens position ahead of the robot's reference point (distances and "
         "bearings are reported from the reference point)",
     )
+    obstacle_depth_m: float = Field(
+        0.3,
+        ge=0.0,
+        le=5.0,
+        description="assumed depth of an obstacle behind its near edge: a box's side edges "
+        "are the silhouette of its far corners, so the floor under them lies this much "
+        "further ahead than the bottom edge (0: take them at the bottom edge's distance)",
+    )
 
 
 class Pose2D(NamedTuple):
@@ -200,6 +208,17 @@ class CameraModel:
         gx = self.centre_robot[0] + t * d[0]
         gy = t * d[1]
         return math.hypot(gx, gy), math.atan2(gy, gx)
+
+    def lateral_behind(self, forward_m: np.ndarray, lateral_m: np.ndarray,
+                       depth_m: float) -> np.ndarray:
+        """Lateral offsets of the lens rays through floor points (robot frame: forward,
+        lateral) where they are `depth_m` further ahead. A box's side edges are where its
+        far corners show, so the floor under the bottom edge's ends puts an obstacle's
+        side nearer the centre line than it is; this is where a `depth_m` deep one has it.
+        """
+        along = np.maximum(np.asarray(forward_m, np.float64) - self.config.forward_offset_m,
+                           1e-6)
+        return np.asarray(lateral_m, np.float64) * (along + depth_m) / along
 
     def ground_points_from_pixels(
         self, u: np.ndarray, v: np.ndarray

@@ -317,7 +317,7 @@ class GroundFootprint:
     distance_m: float  # from the robot's reference point to the bottom-centre ground point
     bearing_rad: float  # of the bottom-centre point, positive left
     forward_m: float  # nearest forward distance of the bottom edge
-    lateral_min_m: float  # lateral extent of the bottom edge on the floor
+    lateral_min_m: float  # lateral extent (sides taken obstacle_depth_m behind the near edge)
     lateral_max_m: float
 
     @property
@@ -331,9 +331,11 @@ class GroundFootprint:
 
 def box_ground_footprint(box: Sequence[float], camera: CameraModel) -> GroundFootprint | None:
     """Ground position of a box that stands on the floor: its bottom edge (v = y2) is where
-    the object touches the floor, so the rays through the bottom-left, bottom-centre and
-    bottom-right pixels meet the floor at its near edge. None when the bottom edge is at or
-    above the horizon (the ray never reaches the floor)."""
+    the object touches the floor, so the ray through the bottom-centre pixel meets the floor
+    at its near edge. The box's left and right edges show the obstacle's far corners, so its
+    sides are taken `camera.config.obstacle_depth_m` behind the near edge (on the corner
+    rays through the bottom-left and bottom-right pixels). None when the bottom edge is at
+    or above the horizon (the ray never reaches the floor)."""
     x1, _, x2, y2 = (float(c) for c in box)
     # The box's bottom edge is the continuous coordinate y2; the last pixel row it covers
     # is centred half a pixel above, which keeps boxes touching the image bottom finite.
@@ -343,8 +345,10 @@ def box_ground_footprint(box: Sequence[float], camera: CameraModel) -> GroundFoo
     if not np.all(np.isfinite(dist)):
         return None
     fx, fy = dist * np.cos(bear), dist * np.sin(bear)
+    # the side edges are the silhouette of the far corners: their floor is further ahead
+    sides = camera.lateral_behind(fx[[0, 2]], fy[[0, 2]], camera.config.obstacle_depth_m)
     return GroundFootprint(float(dist[1]), float(bear[1]), float(fx.min()),
-                           float(fy.min()), float(fy.max()))
+                           float(sides.min()), float(sides.max()))
 
 
 def footprint_in_path(fp: GroundFootprint | None, path: PathGeometry) -> bool:

@@ -7,6 +7,9 @@ ground distance and bearing. Per box:
 
 - distance and bearing: of the floor point under the middle of the bottom edge;
 - width: the span between the floor points under the bottom edge's two ends;
+- lateral span: where the obstacle's sides are, for the path test: the box's side edges
+  show its far corners, so they are taken `[camera] obstacle_depth_m` further ahead on the
+  rays through the bottom edge's ends (as `evaluate.box_ground_footprint` does);
 - all three measured from the camera lens (`Sighting`'s convention: the simulated
   ground-truth detector and the executor's stop distance use the lens, at the robot's
   front), so the camera model's reference-point results are shifted by the lens offset.
@@ -81,8 +84,12 @@ def box_to_sighting(box: Sequence[float], cls: str, score: float,
         # reference point -> lens: the lens sits `offset` ahead on the robot's x axis
         points.append((distance * math.cos(bearing) - offset, distance * math.sin(bearing)))
     (cx, cy), (lx, ly), (rx, ry) = points
+    # the side edges show the far corners: the sides lie obstacle_depth_m further on
+    sides = camera.lateral_behind(np.array([lx, rx]) + offset, np.array([ly, ry]),
+                                  camera.config.obstacle_depth_m)
     return Sighting(cls, float(score), math.atan2(cy, cx), math.hypot(cx, cy),
-                    math.hypot(lx - rx, ly - ry))
+                    math.hypot(lx - rx, ly - ry),
+                    lateral_span_m=(float(sides.min()), float(sides.max())))
 
 
 class _TorchThreads:

@@ -1,8 +1,8 @@
 """Is the path ahead blocked? Sightings in the robot frame -> an ObstacleReport.
 
 The robot sweeps a corridor as wide as its footprint plus a margin straight ahead. A sighting
-is in that corridor when any part of it (its width across the line of sight) comes within
-the half-width of the centre line; the path is blocked when such an obstacle is nearer than
+is in that corridor when any part of it (its lateral span when the sighting has one, else
+its width across the line of sight) comes within the half-width of the centre line; the path is blocked when such an obstacle is nearer than
 the stop distance.
 """
 
@@ -20,7 +20,12 @@ def forward_and_lateral(s: Sighting) -> tuple[float, float]:
 
 def in_corridor(s: Sighting, half_width_m: float) -> bool:
     forward, lateral = forward_and_lateral(s)
-    return forward > 0 and abs(lateral) - 0.5 * s.width_m <= half_width_m
+    if forward <= 0:
+        return False
+    if s.lateral_span_m is not None:
+        right, left = s.lateral_span_m
+        return right <= half_width_m and left >= -half_width_m
+    return abs(lateral) - 0.5 * s.width_m <= half_width_m
 
 
 def assess_path(
