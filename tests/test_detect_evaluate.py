@@ -204,7 +204,7 @@ def test_decision_agrees_with_renderer_ground_truth() -> None:
     # Fed the renderer's own boxes, the decision must reproduce its in_path flags for
     # nearly every object. Taking the box's sides at its bottom edge's distance
     # (obstacle_depth_m = 0) agrees on 96.5% of these objects and 92.5% of the images; the
-    # default 0.3 m depth on all 86 objects and all 40 images.
+    # default 0.4 m depth on all 86 objects and all 40 images.
     ds = SyntheticDataset(40, seed=11, path_half_width_m=0.20, path_length_m=3.0)
     path = PathGeometry(0.20, 3.0)
     agree = total = 0

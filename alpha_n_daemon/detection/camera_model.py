@@ -51,8 +51,11 @@ class CameraConfig(StrictModel):
         description="lens position ahead of the robot's reference point (distances and "
         "bearings are reported from the reference point)",
     )
+    # 0.4: about the obstacle classes' mean footprint depth (0.33-0.5 m, tables more);
+    # on renderer boxes 0 m agrees with the renderer's path flag on 96.6% of images, 0.3 m
+    # on 99.5%, 0.4 m and more on 99.7% (seeds 0 and 2, 600 images)
     obstacle_depth_m: float = Field(
-        0.3,
+        0.4,
         ge=0.0,
         le=5.0,
         description="assumed depth of an obstacle behind its near edge: a box's side edges "
