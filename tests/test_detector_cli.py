@@ -159,10 +159,13 @@ def test_train_from_init_weights_keeps_their_architecture(
     assert w0.keys() == w1.keys()
     assert any(not torch.equal(w0[k], w1[k]) for k in w0)  # it trained from there
 
+    # (--threads 1 as above: torch's thread count is per process, the suite's other tests
+    # expect it left alone)
     code, _, err = run_cli(capsys, "train", "--init-weights", str(tiny_weights), "--resume",
-                           "--out", str(tmp_path / "run"))
+                           "--out", str(tmp_path / "run"), "--threads", "1")
     assert code != 0 and "exclude each other" in err
-    code, _, err = run_cli(capsys, "train", "--init-weights", str(tmp_path / "nope.pt"))
+    code, _, err = run_cli(capsys, "train", "--init-weights", str(tmp_path / "nope.pt"),
+                           "--threads", "1")
     assert code != 0 and "--init-weights" in err and "not found" in err
 
 
