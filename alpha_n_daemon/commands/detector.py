@@ -197,15 +197,15 @@ def _register_train(dsub: argparse._SubParsersAction) -> None:
 
 
 def run_train(args: argparse.Namespace) -> int:
+    if args.init_weights and args.resume:
+        raise CommandError("--init-weights and --resume exclude each other: --resume "
+                           "continues OUT/last.pt with its own schedule")
     cfg = _load_cfg(args.config)
     _set_threads(args.threads or cfg.detector.torch_threads)
     from alpha_n_daemon.detection.model import FasterRCNN, load_model
     from alpha_n_daemon.detection.train import Trainer, TrainOptions, prepare_samples
 
     path = _path_geometry(args, cfg)
-    if args.init_weights and args.resume:
-        raise CommandError("--init-weights and --resume exclude each other: --resume "
-                           "continues OUT/last.pt with its own schedule")
     initial = None
     if args.init_weights:
         try:
@@ -259,9 +259,10 @@ def run_train(args: argparse.Namespace) -> int:
         raise CommandError(str(exc)) from None
     print(f"data ready in {time.monotonic() - t_start:.0f}s: {len(train_set)} train, "
           f"{len(val_set)} validation images", file=sys.stderr)
+    model = initial if initial is not None else FasterRCNN(dcfg)
     trainer = Trainer(
-        initial if initial is not None else FasterRCNN(dcfg), train_set, val_set, options, args.out, camera=_camera(cfg),
-        path=path, progress=progress, log=lambda line: print(line, file=sys.stderr, flush=True),
+        model, train_set, val_set, options, args.out, camera=_camera(cfg), path=path,
+        progress=progress, log=lambda line: print(line, file=sys.stderr, flush=True),
         metadata={"data": data, "path_half_width_m": path.half_width_m,
                   "path_length_m": path.length_m},
     )
