@@ -128,10 +128,12 @@ def gpio_fake(monkeypatch: pytest.MonkeyPatch) -> Iterator[Wheels]:
 
 
 @contextlib.contextmanager
-def serial_fake() -> Iterator[Wheels]:
-    """The real SerialMotorDriver on a simulated board behind a pty."""
+def serial_fake(**serial: object) -> Iterator[Wheels]:
+    """The real SerialMotorDriver on a simulated board behind a pty; `serial` overrides
+    `[motors.serial]` settings."""
     with SimulatedMotorBoard(seed=1) as board:
-        cfg = MotorsConfig(driver="serial", serial={"port": board.port_path, **SERIAL_TEST_LINK})
+        cfg = MotorsConfig(driver="serial",
+                           serial={"port": board.port_path, **SERIAL_TEST_LINK, **serial})
         driver = SerialMotorDriver.from_config(cfg)
 
         def set_load(index: int, torque: float) -> None:

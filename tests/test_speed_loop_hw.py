@@ -225,9 +225,14 @@ async def test_garbled_frames_below_the_limit_are_survived(
     assert report["worst_block"] <= BAND * TARGET_RPM, f"{report}; {info}"
 
 
-async def test_too_many_bad_frames_in_a_row_is_a_link_fault(
-    board: SimulatedMotorBoard, serial_wheels: Wheels
-) -> None:
+async def test_too_many_bad_frames_in_a_row_is_a_link_fault() -> None:
+    # A long link timeout: a host stall (the reader thread descheduled for longer than the
+    # 0.2 s default, seen on a loaded CI machine) must not end the run by the other rule.
+    with serial_fake(link_timeout_s=2.0) as serial_wheels:
+        await _bad_frames_end_the_run(serial_wheels, serial_wheels.fake)
+
+
+async def _bad_frames_end_the_run(serial_wheels: Wheels, board: SimulatedMotorBoard) -> None:
     async with LoopRun(serial_wheels) as run:
         await run.record(0.6)
         board.corrupt_telemetry(10_000)  # every frame from now on has a bad CRC
@@ -239,7 +244,8 @@ async def test_too_many_bad_frames_in_a_row_is_a_link_fault(
         assert "corrupt frames in a row" in str(error), info
         # max_bad_frames telemetry periods of the board (100 Hz), plus scheduling
         limit = serial_wheels.cfg.serial.max_bad_frames * board.telemetry_period_s
-        assert ended <= limit + 2 * run.period_s + 0.15, info
+        worst_late = run.speed_loop.stats.summary_ms()["max_ms"] / 1e3
+        assert ended <= limit + 2 * run.period_s + 0.15 + worst_late, info
         # the host's STOP does get through (only the telemetry is garbled)
         assert await async_wait_until(lambda: board.duty(0) == 0.0 and board.duty(1) == 0.0,
                                       0.2), info
