@@ -2,8 +2,10 @@
 
 The speed loop runs in a real-time event loop against the simulated motors; in the second
 phase the Faster R-CNN runs inference back to back on a worker thread (as the camera task
-does on the robot). The figure of merit is how late each period starts (p50/p99/max); the
-busy/idle ratio shows what inference costs the motor loop.
+does on the robot). The figure of merit is how far from its due time each period starts
+(p50/p99/max of the size of the error: the loop aims its timer half a millisecond early to
+centre asyncio's millisecond rounding, see `runtime.timing.timer_lead_s`); the busy/idle
+ratio shows what inference costs the motor loop.
 """
 
 from __future__ import annotations
@@ -102,7 +104,7 @@ def run_loop_bench(cfg: AlphaNConfig, seconds: float) -> LoopBenchResult:
 
 
 def format_loop_result(r: LoopBenchResult, rate_hz: float) -> str:
-    rows = [f"speed loop period error at {rate_hz:g} Hz (how late each period started, ms)",
+    rows = [f"speed loop period error at {rate_hz:g} Hz (|start - due| per period, ms)",
             f"  {'':12}{'time.sleep':>12}{'loop idle':>12}{'loop busy':>12}"
             f"{'idle/base':>11}{'busy/idle':>11}"]
     for key in ("n", "p50_ms", "p99_ms", "max_ms"):

@@ -1,21 +1,35 @@
-"""Period-error statistics of a periodic task (the speed loop's loop-lag figures)."""
+"""Period-error statistics of a periodic task (the speed loop's loop-lag figures), and how
+early to aim a periodic task's timer."""
 
 from __future__ import annotations
 
+import asyncio
 from collections import deque
 
 import numpy as np
 
+#: asyncio's epoll/poll selectors round each wait up to a whole millisecond, so a timer
+#: fires 0-1 ms after it is due (on top of the OS's own wake-up delay)
+SELECTOR_ROUNDING_S = 1e-3
+
+
+def timer_lead_s(loop: asyncio.AbstractEventLoop) -> float:
+    """How much earlier than due a periodic task should ask to wake: half the selector's
+    rounding, which centres the rounding error on zero. Zero on a virtual-time loop, whose
+    clock jumps exactly to each timer."""
+    return 0.0 if getattr(loop, "virtual_time", False) else 0.5 * SELECTOR_ROUNDING_S
+
 
 class PeriodStats:
-    """Keeps the last `keep` lateness samples (seconds a period started late)."""
+    """Keeps the last `keep` period-error samples (seconds between a period's start and
+    when it was due; `add` takes the signed error and keeps its size)."""
 
     def __init__(self, keep: int = 50_000):
         self._late: deque[float] = deque(maxlen=keep)
         self.overruns = 0  # periods skipped because the loop fell a whole period behind
 
-    def add(self, lateness_s: float) -> None:
-        self._late.append(lateness_s)
+    def add(self, error_s: float) -> None:
+        self._late.append(abs(error_s))
 
     def __len__(self) -> int:
         return len(self._late)

@@ -59,6 +59,8 @@ class _JumpingSelector(selectors.BaseSelector):
 class VirtualTimeLoop(asyncio.SelectorEventLoop):
     """`loop.time()` starts at `start` and only moves when the loop would otherwise sleep."""
 
+    virtual_time = True  # timers fire exactly when due (see runtime.timing.timer_lead_s)
+
     def __init__(self, start: float = 0.0):
         super().__init__(selectors.DefaultSelector())
         self._virtual_now = start

@@ -19,7 +19,7 @@ from alpha_n_daemon.drivers.base import DriverError, EncoderReading, MotorDriver
 from alpha_n_daemon.messages import Fault, WheelState
 from alpha_n_daemon.motors.config import MotorsConfig
 from alpha_n_daemon.runtime.bus import Bus
-from alpha_n_daemon.runtime.timing import PeriodStats
+from alpha_n_daemon.runtime.timing import PeriodStats, timer_lead_s
 from alpha_n_daemon.runtime.workers import DeviceWorker
 
 log = structlog.get_logger("motor")
@@ -49,11 +49,12 @@ class SpeedLoop:
 
     async def run(self) -> None:
         loop = asyncio.get_running_loop()
+        lead = timer_lead_s(loop)
         try:
             due = loop.time()
             while True:
                 due += self.period_s
-                await asyncio.sleep(due - loop.time())
+                await asyncio.sleep(due - lead - loop.time())
                 now = loop.time()
                 late = now - due
                 self.stats.add(late)
