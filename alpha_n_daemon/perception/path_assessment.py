@@ -2,8 +2,8 @@
 
 The robot sweeps a corridor as wide as its footprint plus a margin straight ahead. A sighting
 is in that corridor when any part of it (its lateral span when the sighting has one, else
-its width across the line of sight) comes within the half-width of the centre line; the path is blocked when such an obstacle is nearer than
-the stop distance.
+its width across the line of sight) comes within the half-width of the centre line; the
+path is blocked when such an obstacle is nearer than the stop distance.
 """
 
 from __future__ import annotations

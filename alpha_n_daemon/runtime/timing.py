@@ -25,19 +25,19 @@ class PeriodStats:
     when it was due; `add` takes the signed error and keeps its size)."""
 
     def __init__(self, keep: int = 50_000):
-        self._late: deque[float] = deque(maxlen=keep)
+        self._errors: deque[float] = deque(maxlen=keep)
         self.overruns = 0  # periods skipped because the loop fell a whole period behind
 
     def add(self, error_s: float) -> None:
-        self._late.append(abs(error_s))
+        self._errors.append(abs(error_s))
 
     def __len__(self) -> int:
-        return len(self._late)
+        return len(self._errors)
 
     def summary_ms(self) -> dict[str, float]:
-        if not self._late:
+        if not self._errors:
             return {"n": 0, "p50_ms": 0.0, "p99_ms": 0.0, "max_ms": 0.0}
-        a = np.asarray(self._late) * 1e3
+        a = np.asarray(self._errors) * 1e3
         return {"n": int(a.size), "p50_ms": float(np.percentile(a, 50)),
                 "p99_ms": float(np.percentile(a, 99)), "max_ms": float(a.max()),
                 "overruns": self.overruns}
