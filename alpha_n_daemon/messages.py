@@ -87,6 +87,24 @@ class TagEvent:
     t: float
 
 
+@dataclass(frozen=True, slots=True)
+class TagPass:
+    """A tag has left the reader's field: when it came in and when it went out.
+
+    Each boundary is known to lie between two polls: it entered after `before_t` (the last
+    poll that did not see it; None when it was already in the field at the first poll, e.g.
+    the robot started on it) and by `first_t`; it left after `last_t` and by `gone_t` (the
+    first poll that no longer saw it). The localizer turns the two boundary points into a
+    position fix (localization/tag_pass.py)."""
+
+    uid: str
+    node_id: str
+    before_t: float | None
+    first_t: float
+    last_t: float
+    gone_t: float
+
+
 class PathState(str, enum.Enum):
     CLEAR = "clear"
     BLOCKED = "blocked"

@@ -31,8 +31,25 @@ class LocalizationConfig(StrictModel):
     track_sigma: float = Field(default=0.03, ge=0, le=0.3)
     #: how fast the calibration may change (tyre load, wear), per square root of metre
     calibration_drift_per_sqrt_m: float = Field(default=1e-4, ge=0, le=0.01)
+    #: a tag's whole pass (where the antenna entered and left its field) is a second fix,
+    #: and a pass that cannot tell the side of the tag is followed as two pose hypotheses
+    #: (localization/tag_pass.py, hypotheses.py); false: only the first read fixes
+    tag_passes: bool = True
+    #: compare the wheels' and the gyro's measure of every in-place turn (a measurement of
+    #: the track error against the gyro's scale error); false: the gyro alone
+    compare_turns: bool = True
+    #: how well the read range is known (tag to tag, orientation): the field's edge is
+    #: this soft when a tag's pass is turned into a fix (localization/tag_pass.py)
+    read_range_sigma_m: float = Field(default=0.004, ge=0, le=0.1)
     #: stand still this long before each mission: the gyro's bias is measured meanwhile
     settle_s: float = Field(default=1.0, ge=0, le=60)
+    #: how often a tag passed within read range is read (bent tags, speed): a tag that a
+    #: pose hypothesis says was passed, unread, makes that hypothesis less likely by this
+    tag_read_probability: float = Field(default=0.95, gt=0, lt=1)
+    #: stand still this long before each turn in place (the robot has stopped anyway): a
+    #: zero-rate measurement of the gyro's bias, whose random walk is what bends the
+    #: heading on long straight runs
+    turn_dwell_s: float = Field(default=0.8, ge=0, le=10)
     #: a read whose innovation is beyond this chi-square (2 degrees of freedom) is
     #: inconsistent with the filter: 13.8 is the 99.9% point
     gate_chi2: float = Field(default=13.8, gt=0, le=1000)

@@ -30,12 +30,13 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from alpha_n_daemon.imu_config import ImuConfig
 from alpha_n_daemon.localization.config import LocalizationConfig
+from alpha_n_daemon.localization.tag_pass import Boundary, pass_geometry
 from alpha_n_daemon.messages import Pose
 
 #: state indices
@@ -57,6 +58,11 @@ LEAD_MEAN = math.pi / 4
 LEAD_VAR = 2.0 / 3.0 - math.pi ** 2 / 16
 
 
+#: a pass's two mirror-image fixes: one is taken when the other is this much less likely
+#: (chi-square difference 4.6: a likelihood ratio of 10)
+SIDE_EVIDENCE_CHI2 = 4.6
+
+
 def wrap(angle: float) -> float:
     return math.atan2(math.sin(angle), math.cos(angle))
 
@@ -70,6 +76,39 @@ class Fix:
     heading_correction_rad: float
     mahalanobis2: float  # the innovation's squared Mahalanobis distance
     reason: str  # "fixed", "inconsistent: covariance inflated", or why it was refused
+    #: log of the measurement's density under the estimate before the update (how well
+    #: this estimate predicted it: pose hypotheses are weighed by it)
+    log_likelihood: float = math.nan
+
+
+#: an in-place turn smaller than this is not worth comparing wheels and gyro over
+MIN_TURN_COMPARED_RAD = math.radians(20.0)
+
+
+@dataclass
+class _TurnComparison:
+    """An in-place turn as the wheels and the gyro measured it, with the sensitivity of
+    (wheels - gyro) to each state, summed over the turn's steps."""
+
+    wheel: float = 0.0
+    gyro: float = 0.0
+    var: float = 0.0
+    grads: dict[int, float] = field(default_factory=dict)
+
+    def add(self, wheel: float, gyro: float, *grads: tuple[int, float], var: float) -> None:
+        self.wheel += wheel
+        self.gyro += gyro
+        self.var += var
+        for col, g in grads:
+            self.grads[col] = self.grads.get(col, 0.0) + g
+
+
+@dataclass(frozen=True, slots=True)
+class PassOption:
+    """Where a pass puts the tag in the estimate's frame, and how uncertain that is."""
+
+    point: np.ndarray
+    cov: np.ndarray
 
 
 @dataclass(frozen=True, slots=True)
@@ -97,7 +136,7 @@ class _Sample:
 
 class PoseFilter:
     def __init__(self, start: Pose, cfg: LocalizationConfig, metres_per_count: float,
-                 track_width_m: float, history_s: float = 3.0,
+                 track_width_m: float, history_s: float = 10.0,
                  gyro: GyroModel | None = None):
         self.cfg = cfg
         self.metres_per_count = metres_per_count
@@ -117,6 +156,7 @@ class PoseFilter:
         self._last_counts: tuple[int, int] | None = None
         self._last_gyro: tuple[float, float] | None = None  # integrated angle, its time
         self._still: tuple[float, float] = (0.0, 0.0)  # standstill: gyro angle, seconds
+        self._turn = _TurnComparison()  # an in-place turn as both the wheels and gyro saw it
         self._A = np.zeros((3, N_STATE))  # the motion Jacobian's pose rows, less I
         self._history: deque[_Sample] = deque([_Sample(start.x, start.y, start.theta, start.t)])
 
@@ -190,6 +230,7 @@ class PoseFilter:
             self._still = (0.0, 0.0)
             self._predict(dl_e, dr_e, turn)
         elif turn is not None and turn[1] > 0:
+            self._end_turn()
             self._zero_rate(*turn)
         self._history.append(_Sample(float(self.x[X]), float(self.x[Y]), float(self.x[TH]), t))
         while self._history and self._history[0].t < t - self.history_s:
@@ -206,6 +247,7 @@ class PoseFilter:
         dl_s, dr_s = dl_e * (1.0 - 0.5 * d), dr_e * (1.0 + 0.5 * d)
         dl_d, dr_d = -0.5 * dl_e * s, 0.5 * dr_e * s
         # d(ds), d(dtheta) by each state that shapes the step
+        grads: tuple[tuple[int, float, float], ...]
         if turn is None:  # the heading from the wheels
             dth = (dr - dl) / b
             grads = ((ES, 0.5 * (dl_s + dr_s), (dr_s - dl_s) / b),
@@ -217,6 +259,16 @@ class PoseFilter:
             dth = (angle - x[BG] * dt) / k
             grads = ((ES, 0.5 * (dl_s + dr_s), 0.0), (ED, 0.5 * (dl_d + dr_d), 0.0),
                      (BG, 0.0, -dt / k), (KG, 0.0, -dth / k))
+            if self.cfg.compare_turns and abs(dth) * 0.5 * b > abs(ds):
+                # turning in place: the wheels measure the turn too
+                wheel = (dr - dl) / b
+                self._turn.add(wheel, dth, (ES, (dr_s - dl_s) / b), (ED, (dr_d - dl_d) / b),
+                               (EB, -wheel / (1.0 + x[EB])), (BG, dt / k), (KG, dth / k),
+                               var=self.cfg.wheel_noise_per_sqrt_m ** 2
+                               * (abs(dl_e) + abs(dr_e)) / (b * b)
+                               + self.gyro.noise_density ** 2 * dt if self.gyro else 0.0)
+            else:
+                self._end_turn()
         mid = x[TH] + 0.5 * dth
         c, sn = math.cos(mid), math.sin(mid)
         # F = I + A with A nonzero in the pose's three rows only: F P F' = P1 + P1 A' with
@@ -258,6 +310,29 @@ class PoseFilter:
         x[Y] += ds * sn
         x[TH] = wrap(x[TH] + dth)
         self.distance_m += abs(ds)
+
+    def _end_turn(self) -> None:
+        """An in-place turn is over: the wheels' and the gyro's measures of it must agree.
+        Their difference is a measurement of the track error against the gyro's scale
+        error (and bias): each alone shifts every turn's heading by a fraction of the angle,
+        the largest error left once the gyro's bias is known. It does not tell which of the
+        two is off, but the filter's priors and later fixes share it out."""
+        turn, self._turn = self._turn, _TurnComparison()
+        if abs(turn.gyro) < MIN_TURN_COMPARED_RAD:
+            return
+        H = np.zeros((1, N_STATE))
+        for col, g in turn.grads.items():
+            H[0, col] = g
+        quantisation = (2.0 * self.metres_per_count / self.track_width_m) ** 2
+        R = np.array([[turn.var + quantisation]])
+        nu = np.array([turn.gyro - turn.wheel])
+        S = H @ self.P @ H.T + R
+        if float(nu[0] ** 2 / S[0, 0]) > self.cfg.gate_chi2:
+            return  # a wheel slipped, or the robot was pushed: not a calibration
+        K = self.P @ H.T / S[0, 0]
+        IKH = np.eye(N_STATE) - K @ H
+        self.P = IKH @ self.P @ IKH.T + K @ R @ K.T
+        self._apply((K @ nu).ravel())
 
     def _zero_rate(self, angle: float, dt: float) -> None:
         """The wheels stood still: the robot did not turn, whatever the gyro says. Each
@@ -301,16 +376,22 @@ class PoseFilter:
         H[0, X] = H[1, Y] = 1.0
         H[0, TH] = -o * math.sin(then.theta)
         H[1, TH] = o * math.cos(then.theta)
-        nu = z - h
+        return self._correct(H, z - h, R, gate_m)
+
+    def _correct(self, H: np.ndarray, nu: np.ndarray, R: np.ndarray, gate_m: float) -> Fix:
+        """The Kalman update for a position measurement with innovation `nu` (metres), gated:
+        inconsistent but near (the filter was over-confident): the covariance is inflated
+        until it fits; farther than `gate_m`: refused."""
         S = H @ self.P @ H.T + R
         d2 = float(nu @ np.linalg.solve(S, nu))
+        log_likelihood = -0.5 * (d2 + math.log(float(np.linalg.det(2.0 * math.pi * S))))
         size = float(math.hypot(*nu))
         reason = "fixed"
         if d2 > self.cfg.gate_chi2:
             if size > gate_m:
                 return Fix(False, size, 0.0, d2,
                            f"tag is {size:.2f} m from the estimate (gate {gate_m:g} m, "
-                           f"{math.sqrt(d2):.1f} sigma)")
+                           f"{math.sqrt(d2):.1f} sigma)", log_likelihood)
             self._inflate(H, R, nu)
             S = H @ self.P @ H.T + R
             reason = "inconsistent: covariance inflated"
@@ -319,7 +400,91 @@ class PoseFilter:
         IKH = np.eye(N_STATE) - K @ H
         self.P = IKH @ self.P @ IKH.T + K @ R @ K.T  # Joseph form: stays symmetric positive
         self._apply(dx)
-        return Fix(True, float(math.hypot(dx[X], dx[Y])), float(dx[TH]), d2, reason)
+        return Fix(True, float(math.hypot(dx[X], dx[Y])), float(dx[TH]), d2, reason,
+                   log_likelihood)
+
+    def pass_fix(self, tag_xy: tuple[float, float], entered: tuple[float, float] | None,
+                 left: tuple[float, float], reader_offset_m: float, read_range_m: float,
+                 gate_m: float) -> Fix:
+        """A tag has left the field: `entered` and `left` are the (before, after) poll times
+        bracketing the antenna's entry (None: it was in the field from the start) and its
+        exit. The boundary points fix the tag in the estimate's frame (localization/
+        tag_pass.py); the difference from the map's tag is the estimate's error. When the
+        pass cannot tell which side of the tag the antenna went, the side is taken only if
+        the estimate makes it far likelier; otherwise the chord's midpoint is the fix and
+        the offset its spread (PoseHypotheses follows both sides instead)."""
+        options = self.pass_options(tag_xy, entered, left, reader_offset_m, read_range_m)
+        if isinstance(options, str):
+            return Fix(False, math.nan, 0.0, math.nan, options)
+        if len(options) == 1:
+            return self.apply_pass(tag_xy, options[0], gate_m)
+        scores = [self.score(tag_xy, option) for option in options[:2]]
+        best = int(np.argmin(scores))
+        if max(scores) - scores[best] > SIDE_EVIDENCE_CHI2:
+            return self.apply_pass(tag_xy, options[best], gate_m)
+        return self.apply_pass(tag_xy, options[2], gate_m)
+
+    def pass_options(self, tag_xy: tuple[float, float], entered: tuple[float, float] | None,
+                     left: tuple[float, float], reader_offset_m: float,
+                     read_range_m: float) -> list[PassOption] | str:
+        """Where the pass puts the tag, in the estimate's frame: one option when it fixes
+        it; the two sides and then the undecided midpoint when it cannot tell the side;
+        or why it gives nothing."""
+        o = reader_offset_m
+        out = [self._antenna_at(t, o) for t in left]
+        if out[0] is None or out[1] is None:
+            return "stale pass: older than the pose history"
+        exit_point = Boundary.between(out[0], out[1])
+        inn = None if entered is None else [self._antenna_at(t, o) for t in entered]
+        geometry = None
+        if entered is not None and inn is not None and inn[0] is not None and inn[1] is not None:
+            entry_point = Boundary.between(inn[0], inn[1])
+            interior = [(s.x + o * math.cos(s.theta), s.y + o * math.sin(s.theta))
+                        for s in self._history if entered[1] < s.t < left[0]]
+            geometry = pass_geometry(entry_point, exit_point, interior, read_range_m,
+                                     self.cfg.read_range_sigma_m)
+        if geometry is None:  # only the exit: the tag is behind it, as a read is ahead
+            velocity = self.antenna_velocity(left[0], o)
+            speed = 0.0 if velocity is None else math.hypot(*velocity)
+            if velocity is None or speed < STILL_MPS:
+                return "left the field without moving"
+            u = np.array(velocity) / speed
+            n = np.array([-u[1], u[0]])
+            candidate = np.array([exit_point.x, exit_point.y]) - LEAD_MEAN * read_range_m * u
+            R = ((LEAD_VAR * read_range_m ** 2 + exit_point.var) * np.outer(u, u)
+                 + read_range_m ** 2 / 2.0 * np.outer(n, n))
+            return [PassOption(candidate, R)]
+        options = [PassOption(np.array(c), geometry.cov) for c in geometry.candidates]
+        if len(options) == 2:
+            options.append(PassOption(np.array(geometry.midpoint), geometry.symmetric_cov))
+        return options
+
+    def score(self, tag_xy: tuple[float, float], option: PassOption) -> float:
+        """The option's squared Mahalanobis distance from the map's tag."""
+        H = self._lever_H(option.point)
+        S = H @ self.P @ H.T + option.cov
+        nu = np.array(tag_xy, dtype=float) - option.point
+        return float(nu @ np.linalg.solve(S, nu))
+
+    def apply_pass(self, tag_xy: tuple[float, float], option: PassOption, gate_m: float) -> Fix:
+        nu = np.array(tag_xy, dtype=float) - option.point
+        return self._correct(self._lever_H(option.point), nu, option.cov, gate_m)
+
+    def _antenna_at(self, t: float, offset_m: float) -> tuple[float, float] | None:
+        sample = self.pose_at(t)
+        if sample is None:
+            return None
+        return (sample.x + offset_m * math.cos(sample.theta),
+                sample.y + offset_m * math.sin(sample.theta))
+
+    def _lever_H(self, point: np.ndarray) -> np.ndarray:
+        """The Jacobian of a point measured in the estimate's frame (a past antenna position
+        dead-reckoned to now) by the state: it moves with the position and turns about it."""
+        H = np.zeros((2, N_STATE))
+        H[0, X] = H[1, Y] = 1.0
+        H[0, TH] = -(point[1] - self.x[Y])
+        H[1, TH] = point[0] - self.x[X]
+        return H
 
     def _expected_antenna(self, tag_xy: tuple[float, float], read_t: float, offset: float,
                           r: float, poll_period_s: float) -> tuple[np.ndarray, np.ndarray]:

@@ -4,10 +4,19 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from alpha_n_daemon.messages import (Fault, GyroState, NodeObservation, ObstacleReport, Pose,
-                                     PoseReset, TagEvent, WheelCommand, WheelState)
+from alpha_n_daemon.messages import (
+    Fault,
+    GyroState,
+    NodeObservation,
+    ObstacleReport,
+    Pose,
+    PoseReset,
+    TagEvent,
+    TagPass,
+    WheelCommand,
+    WheelState,
+)
 from alpha_n_daemon.runtime.channels import Events, Latest
-
 
 
 @dataclass
@@ -20,6 +29,8 @@ class Bus:
     gyro: Latest[GyroState] = field(default_factory=lambda: Latest("gyro"))
     # events: never lost
     tag_reads: Events[TagEvent] = field(default_factory=lambda: Events("tag_reads"))
+    #: a tag has left the field (its pass's boundaries): a second, sharper fix
+    tag_passes: Events[TagPass] = field(default_factory=lambda: Events("tag_passes"))
     node_observations: Events[NodeObservation] = field(
         default_factory=lambda: Events("node_observations"))
     faults: Events[Fault] = field(default_factory=lambda: Events("faults"))

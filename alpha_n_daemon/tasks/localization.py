@@ -13,8 +13,9 @@ import math
 import structlog
 
 from alpha_n_daemon.localization.config import LocalizationConfig
+from alpha_n_daemon.localization.hypotheses import PoseHypotheses
 from alpha_n_daemon.localization.pose_filter import GyroModel, PoseFilter
-from alpha_n_daemon.messages import NodeObservation, Pose, PoseReset, TagEvent
+from alpha_n_daemon.messages import NodeObservation, Pose, PoseReset, TagEvent, TagPass
 from alpha_n_daemon.planning.floor_map import FloorMap
 from alpha_n_daemon.rfid.config import RfidConfig
 from alpha_n_daemon.runtime.bus import Bus
@@ -29,14 +30,21 @@ class Localizer:
         self.bus = bus
         self.map = floor_map
         self.rfid = rfid
-        self.filter = PoseFilter(start, cfg, metres_per_count, track_width_m, gyro=gyro)
+        self.filter_config = cfg
+        tags = {node.id: floor_map.position_m(node.id) for node in floor_map.nodes
+                if node.tagged}
+        tags.update({tag.id: (tag.x, tag.y) for tag in floor_map.corridor_tags})
+        self.filter = PoseHypotheses(
+            PoseFilter(start, cfg, metres_per_count, track_width_m, gyro=gyro), tags,
+            rfid.reader_offset_m, rfid.read_range_m, cfg.tag_read_probability)
         #: a gyro sample older than this beside a wheel reading is stale (gyro failing)
         self.gyro_stale_s = 3 * gyro_period_s + 0.02
         self._last_fix: tuple[str, float] | None = None  # tag id, distance_m at its fix
         bus.pose.publish(self.filter.pose)
 
     async def run(self) -> None:
-        await asyncio.gather(self._follow_wheels(), self._follow_tags(), self._follow_resets())
+        await asyncio.gather(self._follow_wheels(), self._follow_tags(), self._follow_passes(),
+                             self._follow_resets())
 
     async def _follow_wheels(self) -> None:
         version = 0
@@ -53,6 +61,10 @@ class Localizer:
             tag = await self.bus.tag_reads.get()
             await self.bus.node_observations.publish(self.observe(tag))
 
+    async def _follow_passes(self) -> None:
+        while True:
+            self.observe_pass(await self.bus.tag_passes.get())
+
     async def _follow_resets(self) -> None:
         while True:
             self.reset(await self.bus.pose_resets.get())
@@ -65,7 +77,7 @@ class Localizer:
                 and self.filter.distance_m - self._last_fix[1] < self.rfid.read_range_m):
             # resting on it (the reader re-publishes it): nothing new to learn
             return NodeObservation(tag, False, math.nan, "same tag again")
-        fix = self.filter.fix(self.map.tag_position_m(tag.node_id), tag.t,
+        fix = self.filter.fix(tag.node_id, self.map.tag_position_m(tag.node_id), tag.t,
                               self.rfid.reader_offset_m, self.rfid.read_range_m,
                               self.rfid.poll_period_s, self.rfid.recalibration_gate_m)
         if fix.applied:
@@ -78,6 +90,24 @@ class Localizer:
         else:
             log.warning("recalibration_refused", node=tag.node_id, reason=fix.reason)
         return NodeObservation(tag, fix.applied, fix.correction_m, fix.reason)
+
+    def observe_pass(self, tag_pass: TagPass) -> None:
+        """A tag left the field: where the antenna entered and left it is a second fix,
+        sharper than the read's (it sees across the direction of travel, too)."""
+        if not self.filter_config.tag_passes or not self.map.is_tag(tag_pass.node_id):
+            return  # off, or not a tag of this map (the read already said so)
+        entered = None if tag_pass.before_t is None else (tag_pass.before_t, tag_pass.first_t)
+        fix = self.filter.pass_fix(tag_pass.node_id, self.map.tag_position_m(tag_pass.node_id),
+                                   entered,
+                                   (tag_pass.last_t, tag_pass.gone_t), self.rfid.reader_offset_m,
+                                   self.rfid.read_range_m, self.rfid.recalibration_gate_m)
+        if fix.applied:
+            self.bus.pose.publish(self.filter.pose)
+        log.debug("tag_pass_fix", tag=tag_pass.node_id, applied=fix.applied,
+                  hypotheses=len(self.filter.hypotheses),
+                  correction_m=round(fix.correction_m, 3),
+                  heading_correction_deg=round(math.degrees(fix.heading_correction_rad), 2),
+                  note=fix.reason)
 
     def reset(self, reset: PoseReset) -> None:
         """A relocation scan read this tag: the antenna is on it now."""

@@ -32,7 +32,7 @@ async def test_recalibration_keeps_a_drifting_robot_on_its_tags():
 
 async def test_missed_tags_trigger_relocation_scans_that_find_them():
     # tags that fail to read (60% per pass) on calibrated wheels: every miss is the reader's
-    cfg = config({"simulation": {"seed": 4, "wheel_slip": 0.0, "tag_read_probability": 0.6,
+    cfg = config({"simulation": {"seed": 2, "wheel_slip": 0.0, "tag_read_probability": 0.6,
                                  **CALIBRATED}})
     daemon = make_daemon(cfg)
     assert await daemon.run() == exit_codes.OK

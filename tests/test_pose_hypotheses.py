@@ -1,0 +1,66 @@
+"""Pose hypotheses: a straight pass that cannot tell the side becomes two hypotheses, a
+tag one of them should have read and did not tells them apart, a reset starts again."""
+
+from __future__ import annotations
+
+import pytest
+
+from alpha_n_daemon.localization.hypotheses import PoseHypotheses
+from tests.test_tag_pass import R, Robot, make_filter
+
+
+def passed_beside_a_tag() -> tuple[PoseHypotheses, Robot, dict[str, tuple[float, float]]]:
+    # the robot drives 4 cm right of where it believes, straight over a tag's side
+    tags = {"t1": (1.0, 0.0), "t2": (2.0, 0.04)}
+    hyps = PoseHypotheses(make_filter(), tags, 0.0, R, 0.95)
+    robot = Robot(hyps.hypotheses[0].filter, y0=-0.04, tag=tags["t1"])
+    robot.f = hyps  # type: ignore[assignment]  # the robot feeds the set, not one filter
+    robot.straight(1.15)
+    assert robot.before is not None and robot.first is not None
+    assert robot.last is not None and robot.gone is not None
+    hyps.pass_fix("t1", tags["t1"], (robot.before, robot.first), (robot.last, robot.gone),
+                  0.0, R, gate_m=1.0)
+    return hyps, robot, tags
+
+
+def lateral_errors(hyps: PoseHypotheses, robot: Robot) -> list[float]:
+    return [float(h.filter.x[1]) - robot.y for h in hyps.hypotheses]
+
+
+def test_a_pass_that_cannot_tell_the_side_splits_into_both_sides() -> None:
+    hyps, robot, _ = passed_beside_a_tag()
+    assert len(hyps.hypotheses) == 2 and hyps.splits == 1
+    assert hyps.weights == pytest.approx([0.5, 0.5], abs=0.05)
+    errors = sorted(abs(e) for e in lateral_errors(hyps, robot))
+    assert errors[0] < 0.01  # the true side
+    assert errors[1] == pytest.approx(0.08, abs=0.015)  # its mirror image
+
+
+def test_a_tag_the_wrong_side_should_have_read_makes_it_fade() -> None:
+    hyps, robot, tags = passed_beside_a_tag()
+    # t2 lies on the line the wrong side believes it drives: it would read it, and does not
+    # (the true robot passes 8 cm beside it)
+    robot.tag = tags["t2"]
+    robot.straight(1.4)
+    best = hyps.best
+    assert abs(float(best.x[1]) - robot.y) < 0.02  # the mirror image is 9 cm off
+    assert max(hyps.weights) > 0.9
+
+
+def test_a_pose_reset_starts_again_from_the_likeliest() -> None:
+    hyps, robot, tags = passed_beside_a_tag()
+    hyps.reset_on_tag(tags["t1"], 0.0, R, robot.t)
+    assert len(hyps.hypotheses) == 1
+
+
+def test_a_pass_over_the_tag_line_does_not_split() -> None:
+    tags = {"t1": (1.0, 0.0)}
+    hyps = PoseHypotheses(make_filter(), tags, 0.0, R, 0.95)
+    robot = Robot(hyps.hypotheses[0].filter, y0=-0.005, tag=tags["t1"])
+    robot.f = hyps  # type: ignore[assignment]
+    robot.straight(1.15)
+    assert robot.before is not None and robot.first is not None
+    assert robot.last is not None and robot.gone is not None
+    hyps.pass_fix("t1", tags["t1"], (robot.before, robot.first), (robot.last, robot.gone),
+                  0.0, R, gate_m=1.0)
+    assert len(hyps.hypotheses) == 1 and hyps.splits == 0
