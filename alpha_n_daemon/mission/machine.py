@@ -28,8 +28,13 @@ from typing import Any
 
 from alpha_n_daemon.config import AlphaNConfig, MissionConfig
 from alpha_n_daemon.driving.avoidance import ObstacleAvoider
-from alpha_n_daemon.driving.follower import (ARRIVAL_TOLERANCE_M, Segment, follow_command,
-                                             turn_command, wrap)
+from alpha_n_daemon.driving.follower import (
+    ARRIVAL_TOLERANCE_M,
+    Segment,
+    follow_command,
+    turn_command,
+    wrap,
+)
 from alpha_n_daemon.driving.relocation import ShuttleSearch
 from alpha_n_daemon.messages import NodeObservation, ObstacleReport, PathState, Pose, PoseReset
 from alpha_n_daemon.mission.tag_watch import CorridorTagWatch, NodeTagWatch, miss_margin_m
@@ -39,7 +44,7 @@ from alpha_n_daemon.navigation.geometry import free_space_from_floor_map
 from alpha_n_daemon.navigation.kinematics import wheel_rpm_from_twist
 from alpha_n_daemon.perception.path_assessment import forward_and_lateral
 from alpha_n_daemon.planning import FloorMap, RoutePlanner, Turn, grid_moves
-from alpha_n_daemon.planning.grid_count import HEADING_RAD, HEADINGS
+from alpha_n_daemon.planning.grid_count import HEADING_RAD, HEADINGS, Heading
 from alpha_n_daemon.planning.planner import NoRouteError, PlanningError
 from alpha_n_daemon.rfid.table1 import code_for_route_position
 
@@ -108,7 +113,7 @@ class CorridorBlocked(Exception):
         self.from_node, self.to_node = from_node, to_node
 
 
-def nearest_heading(theta: float) -> str:
+def nearest_heading(theta: float) -> Heading:
     return min(HEADINGS, key=lambda h: abs(wrap(HEADING_RAD[h] - theta)))
 
 
@@ -279,7 +284,7 @@ class MissionMachine:
                     f"not {source!r}") from None
 
     def _plan(self, source: str, destination: str) -> tuple[str, ...]:
-        closed = [tuple(c) for c in self._closed]
+        closed = [(a, b) for a, b in (sorted(c) for c in self._closed)]  # both ways blocked
         try:
             route = self.planner.shortest_route(source, destination, blocked=closed)
         except NoRouteError:
@@ -291,7 +296,7 @@ class MissionMachine:
         self._emit("route_planned", route=list(route.nodes), cost_m=route.cost_m)
         return route.nodes
 
-    def _go(self, start: str, goal: str, heading: str | None, planned: list[str]) -> Flow:
+    def _go(self, start: str, goal: str, heading: Heading | None, planned: list[str]) -> Flow:
         """Drive from `start` to `goal`; a missed tag means relocate, then re-plan from the
         tag found. `planned` receives the first plan (the report's route)."""
         current = start
@@ -373,12 +378,15 @@ class MissionMachine:
             yield from self._await_tag(end)
         return end
 
-    def _drive_route(self, route: tuple[str, ...], heading: str | None) -> Flow:
+    def _drive_route(self, route: tuple[str, ...], heading: Heading | None) -> Flow:
         moves = grid_moves(self.map, route, heading)
         for i, move in enumerate(moves):
             nxt = moves[i + 1] if i + 1 < len(moves) else None
             target = HEADING_RAD[move.heading]
-            if abs(wrap(target - self._pose().theta)) > math.radians(5) or move.turn != Turn.STRAIGHT:
+            turning = move.turn != Turn.STRAIGHT
+            if abs(wrap(target - self._pose().theta)) > math.radians(5) or turning:
+                # stopped anyway: a moment still first lets the gyro's bias be measured
+                yield from self._hold(self.cfg.localization.turn_dwell_s)
                 yield from self._turn_to(target)
             if self.map.node(move.to_node).tagged:
                 # expected from the start of the move: the reader may reach the tag a
@@ -627,6 +635,8 @@ class MissionMachine:
                 continue
             if self.avoider is not None:
                 out = self.avoider.step(pose, inp.velocity, segment, stop_at_end, inp.now)
+                for name, fields in self.avoider.take_events():  # giving way to a person
+                    self._emit(name, corridor=corridor and list(corridor), **fields)
                 if out is not None:
                     if segment.progress(pose)[0] >= segment.length - ARRIVAL_TOLERANCE_M:
                         return
