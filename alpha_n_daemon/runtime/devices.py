@@ -27,6 +27,18 @@ class DeviceSetupError(Exception):
 log = structlog.get_logger("devices")
 
 
+@dataclass(frozen=True)
+class StartPose:
+    """Where the first mission starts: its source node, that node's position and the
+    heading the robot faces there. Computed once per daemon (`start_pose`): the simulated
+    world is placed there and the localizer starts from it, so the two cannot disagree."""
+
+    node: str
+    x: float
+    y: float
+    heading_rad: float
+
+
 @dataclass
 class Devices:
     motors: MotorDriver
@@ -40,6 +52,19 @@ class Devices:
     world: Any = None  # the SimWorld in simulation
     gyro: Gyro | None = None  # optional ([imu] driver)
     gyro_worker: DeviceWorker | None = None
+    #: the start pose the devices were built for (None: a factory that did not say)
+    start: StartPose | None = None
+
+    def opened(self) -> list[tuple[str, Any, DeviceWorker]]:
+        """(name, device, its worker) in the order the builders open them: whoever owns
+        the devices closes them in the reverse order (the motors last)."""
+        opened: list[tuple[str, Any, DeviceWorker]] = [
+            ("motors", self.motors, self.motor_worker), ("rfid", self.rfid, self.rfid_worker),
+            ("camera", self.camera, self.camera_worker),
+            ("detector", self.detector, self.detector_worker)]
+        if self.gyro is not None and self.gyro_worker is not None:
+            opened.append(("gyro", self.gyro, self.gyro_worker))
+        return opened
 
     def workers(self) -> list[DeviceWorker]:
         workers = [self.motor_worker, self.rfid_worker, self.camera_worker, self.detector_worker]
@@ -58,22 +83,33 @@ def start_heading_rad(cfg: AlphaNConfig, floor_map: FloorMap) -> float:
     return HEADING_RAD[moves[0].heading] if moves else 0.0
 
 
+def start_pose(cfg: AlphaNConfig, floor_map: FloorMap) -> StartPose:
+    """The first mission's source (the map's first node when there is no mission)."""
+    node = cfg.missions[0].source if cfg.missions else floor_map.nodes[0].id
+    x, y = floor_map.position_m(node)
+    return StartPose(node, x, y, start_heading_rad(cfg, floor_map))
+
+
 def build_devices(cfg: AlphaNConfig, floor_map: FloorMap,
                   loop: asyncio.AbstractEventLoop) -> Devices:
+    """The drivers the config names, open; the caller closes them (`Devices.opened()`)."""
+    start = start_pose(cfg, floor_map)
     if cfg.runtime.backend == "sim":
-        return _build_sim(cfg, floor_map, loop)
-    return build_robot_devices(cfg)
+        devices = _build_sim(cfg, floor_map, loop, start)
+    else:
+        devices = build_robot_devices(cfg)
+    devices.start = start
+    return devices
 
 
-def _build_sim(cfg: AlphaNConfig, floor_map: FloorMap, loop: asyncio.AbstractEventLoop) -> Devices:
+def _build_sim(cfg: AlphaNConfig, floor_map: FloorMap, loop: asyncio.AbstractEventLoop,
+               start: StartPose) -> Devices:
     from alpha_n_daemon.drivers.sim.devices import SimMotorDriver, SimRfidReader
     from alpha_n_daemon.drivers.sim.world import SimWorld
 
-    source = cfg.missions[0].source if cfg.missions else floor_map.nodes[0].id
-    true_heading = start_heading_rad(cfg, floor_map) + math.radians(
-        cfg.simulation.start_heading_error_deg)
+    true_heading = start.heading_rad + math.radians(cfg.simulation.start_heading_error_deg)
     world = SimWorld.at_node(
-        cfg, floor_map, loop.time, source, true_heading,
+        cfg, floor_map, loop.time, start.node, true_heading,
         counts_per_rev=cfg.motors.left.decoded_counts_per_rev,
         free_rpm=cfg.motors.max_rpm * 1.15,
     )
@@ -194,38 +230,48 @@ def build_robot_devices(cfg: AlphaNConfig, factories: RobotFactories | None = No
                         "detector sees no obstacles)")
     if problems:
         raise DeviceSetupError('runtime.backend = "robot": ' + "; ".join(problems))
-    built: list[tuple[str, Any]] = []
-    try:
-        for name, factory in (("motors", factories.motors), ("rfid", factories.rfid),
-                              ("camera", factories.camera), ("detector", factories.detector)):
-            built.append((name, factory(cfg)))
-    except (DriverError, ValueError, OSError) as exc:
-        for done_name, device in reversed(built):
-            close = getattr(device, "close", None)
-            if close is not None:
-                try:
-                    close()
-                except Exception as close_exc:  # noqa: BLE001 - report the first problem
-                    log.error("driver_close_failed", driver=done_name, error=str(close_exc))
-        failed = ("motors", "rfid", "camera", "detector")[len(built)]
-        raise DeviceSetupError(f'runtime.backend = "robot": {failed}: {exc}') from exc
-    devices = dict(built)
-    gyro = None
+    steps: list[tuple[str, Callable[[AlphaNConfig], Any]]] = [
+        ("motors", factories.motors), ("rfid", factories.rfid), ("camera", factories.camera),
+        ("detector", factories.detector)]
     if cfg.imu.driver == "mpu6050":
-        try:
-            gyro = factories.gyro(cfg)
-        except (DriverError, ValueError, OSError) as exc:
-            for done_name, device in reversed(built):
-                with contextlib.suppress(Exception):
-                    device.close()
-            raise DeviceSetupError(f'runtime.backend = "robot": imu: {exc}') from exc
-    return Devices(
-        gyro=gyro, gyro_worker=ThreadWorker("gyro") if gyro is not None else None,
-        motors=devices["motors"], motor_worker=ThreadWorker("motors"),
-        rfid=devices["rfid"], rfid_worker=ThreadWorker("rfid"),
-        camera=devices["camera"], camera_worker=ThreadWorker("camera"),
-        detector=devices["detector"], detector_worker=ThreadWorker("detector"),
-    )
+        steps.append(("imu", factories.gyro))
+    built: dict[str, Any] = {}
+    # Each driver goes on the stack the moment it is open: a later one that cannot be
+    # built unwinds it, last opened first closed. Once all are built they are the
+    # caller's (pop_all), who closes them the same way (Devices.opened()).
+    with contextlib.ExitStack() as opened:
+        for name, factory in steps:
+            try:
+                built[name] = device = factory(cfg)
+            except (DriverError, ValueError, OSError) as exc:
+                log.error("driver_setup_failed", driver=name, error=str(exc),
+                          closing=list(reversed(built)))
+                raise DeviceSetupError(f'runtime.backend = "robot": {name}: {exc}') from exc
+            opened.callback(_close_after_setup_failure, name, device)
+        gyro = built.get("imu")
+        devices = Devices(
+            gyro=gyro, gyro_worker=ThreadWorker("gyro") if gyro is not None else None,
+            motors=built["motors"], motor_worker=ThreadWorker("motors"),
+            rfid=built["rfid"], rfid_worker=ThreadWorker("rfid"),
+            camera=built["camera"], camera_worker=ThreadWorker("camera"),
+            detector=built["detector"], detector_worker=ThreadWorker("detector"),
+        )
+        opened.pop_all()
+    return devices
+
+
+def _close_after_setup_failure(name: str, device: Any) -> None:
+    """Close one driver of a set that could not be completed; never raises (the setup
+    error is the one to report, and the drivers opened before this one must close too)."""
+    close = getattr(device, "close", None)
+    if close is None:
+        return
+    try:
+        close()
+    except Exception as exc:  # noqa: BLE001 - keep closing the others
+        log.error("driver_close_failed", driver=name, error=str(exc))
+    else:
+        log.info("driver_closed", driver=name)
 
 
 def metres_per_count(cfg: AlphaNConfig, counts_per_rev: float) -> float:

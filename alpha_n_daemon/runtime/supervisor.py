@@ -6,10 +6,18 @@ the daemon shuts down in order:
 
   1. the TaskGroup cancels every task (each task's own `finally` runs; the speed loop's
      stops the motors once more);
-  2. the mission report is written (partial missions included: nothing is lost);
-  3. each driver is closed through its worker, with a time limit per stage; a driver that
-     does not close in time is named in the log;
-  4. the workers are shut down.
+  2. the motors are stopped once more and the mission report is written (partial missions
+     included: nothing is lost);
+  3. each device is closed through its worker, with a time limit per stage, in the reverse
+     of the order it was opened (gyro, detector, camera, RFID, then the motors); a device
+     that does not close in time is named in the log; each worker is shut down right after
+     its device is closed.
+
+Steps 2 and 3 are one `AsyncExitStack`: each device (and its worker) is pushed on it as
+soon as the factory hands it over, and step 2 is pushed after them all, so it runs first.
+That holds on every way out: a normal end, a fault, a signal, or an exception while the
+daemon is still starting (after some devices were opened). A factory that fails half-way
+closes what it had opened itself (build_robot_devices: last opened, first closed).
 
 Signals: SIGTERM and SIGINT never take their default action (death by signal, or a
 KeyboardInterrupt traceback) from the moment `StopSignals.install()` runs (`alpha-n run`
@@ -28,27 +36,30 @@ one of them failed.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import signal
 import socket
 import threading
 from collections.abc import Awaitable, Callable
 from pathlib import Path
+from types import TracebackType
 from typing import Any
 
 import structlog
 
 from alpha_n_daemon import exit_codes
 from alpha_n_daemon.config import AlphaNConfig
+from alpha_n_daemon.localization.pose_filter import GyroModel
 from alpha_n_daemon.messages import Pose
-from alpha_n_daemon.mission_report import write_report
+from alpha_n_daemon.mission_report import embedded_map, write_report
 from alpha_n_daemon.planning import FloorMap
 from alpha_n_daemon.runtime.bus import Bus
-from alpha_n_daemon.runtime.devices import Devices, build_devices, metres_per_count, start_heading_rad
-from alpha_n_daemon.runtime.notify import SystemdNotifier
-from alpha_n_daemon.tasks.camera import CameraTask
+from alpha_n_daemon.runtime.devices import Devices, build_devices, metres_per_count, start_pose
 from alpha_n_daemon.runtime.logging import MissionContext
+from alpha_n_daemon.runtime.notify import SystemdNotifier
+from alpha_n_daemon.runtime.workers import DeviceWorker
+from alpha_n_daemon.tasks.camera import CameraTask
 from alpha_n_daemon.tasks.executor import PathExecutor
-from alpha_n_daemon.localization.pose_filter import GyroModel
 from alpha_n_daemon.tasks.imu import GyroIntegrator
 from alpha_n_daemon.tasks.localization import Localizer
 from alpha_n_daemon.tasks.motor import SpeedLoop
@@ -182,6 +193,7 @@ class Daemon:
         self._stop_reason = ""
         self._fault = False  # a task failed, a motor stop failed, the final report was lost
         self._missions_failed = False
+        self._tasks_started = False  # an error before this is a start-up failure
         self.exit_code = exit_codes.OK
 
     # ------------------------------------------------------------------ control
@@ -220,41 +232,61 @@ class Daemon:
         own_signals = self.signals is None
         signals = self.signals = self.signals or StopSignals()
         signals.install()  # from here a signal is recorded, never fatal
+        stopping_pushed = False
         try:
-            if signals.received:  # during `alpha-n run`'s start-up: build nothing
+            async with contextlib.AsyncExitStack() as stack:
                 devices = None
-            else:
-                # A signal while the drivers are built is recorded and acted on below: an
-                # exception half-way through building could leave a port or pin held.
-                self.devices = devices = self.devices_factory(self.cfg, self.map, loop)
-            signals.attach(loop, self.request_stop)
-            if signals.received:
-                self.request_stop(f"signal {signals.received[0]} during start-up")
-            if devices is None:
-                log.info("daemon_stopping", reason=self._stop_reason)
-                self._write_report(final=True)
+                if not signals.received:  # else: during `alpha-n run`'s start-up, build nothing
+                    # A signal while the drivers are built is recorded and acted on below:
+                    # an exception half-way through building could leave a port or pin held.
+                    devices = self._open_devices(stack, loop)
+                # Pushed after every device, so on any way out it runs before they close.
+                stack.push_async_exit(self._stopping)
+                stopping_pushed = True
+                signals.attach(loop, self.request_stop)
+                if signals.received:
+                    self.request_stop(f"signal {signals.received[0]} during start-up")
+                if devices is None:
+                    log.info("daemon_stopping", reason=self._stop_reason)
+                else:
+                    await self._run_tasks(devices, loop)
+        finally:
+            if stopping_pushed:  # (a factory that failed is a setup error, not a stop)
+                if self.speed_loop is not None:
+                    log.info("speed_loop_timing", **self.speed_loop.stats.summary_ms())
                 self.exit_code = self._final_exit_code()
                 log.info("daemon_stopped", exit_code=self.exit_code)
-                return self.exit_code
-            try:
-                await self._run_tasks(devices, loop)
-            except BaseException:
-                self.emergency_stop("unhandled error")
-                self._fault = True
-                raise
-            finally:
-                await self._shutdown(devices)
-            return self.exit_code
-        finally:
             signals.detach()  # a late signal is only recorded: the exit status stands
             if own_signals:
                 signals.restore()
+        return self.exit_code
+
+    def _open_devices(self, stack: contextlib.AsyncExitStack,
+                      loop: asyncio.AbstractEventLoop) -> Devices:
+        """Build the devices and put each on `stack` at once (no await in between, so no
+        cancellation can come between the two), in the order they were opened."""
+        try:
+            devices = self.devices_factory(self.cfg, self.map, loop)
+        except Exception as exc:
+            log.error("daemon_start_failed", stage="devices", error=_describe(exc))
+            raise
+        self.devices = devices
+        workers: set[int] = set()
+        for name, device, worker in devices.opened():
+            if id(worker) not in workers:  # a shared worker: shut after its last device
+                workers.add(id(worker))
+                stack.callback(worker.shutdown)  # after its device is closed (LIFO)
+            close = getattr(device, "close", None)  # the detector may have none
+            if callable(close):
+                stack.push_async_callback(self._close_device, name, close, worker)
+        return devices
 
     async def _run_tasks(self, devices: Devices, loop: asyncio.AbstractEventLoop) -> None:
         try:
             tasks = self._tasks(devices, loop)
             if self._stop.is_set():  # asked to stop before any task ran
                 raise _StopRequested()
+            self._tasks_started = True
             async with asyncio.TaskGroup() as group:
                 for name, work, forever in tasks:
                     group.create_task(self._guard(name, work, forever), name=name)
@@ -266,14 +298,17 @@ class Daemon:
             log.info("daemon_stopping", reason=self._stop_reason)
         except* TaskFailed as group:
             for failure in group.exceptions:
+                assert isinstance(failure, TaskFailed)  # (except* keeps no nested groups)
                 log.error("task_failed", task=failure.name, error=str(failure.error))
             self._fault = True
 
-    def _tasks(self, devices: Devices, loop: asyncio.AbstractEventLoop):
+    def _tasks(self, devices: Devices, loop: asyncio.AbstractEventLoop
+               ) -> list[tuple[str, Callable[[], Awaitable[object]], bool]]:
         cfg = self.cfg
-        start_node = cfg.missions[0].source if cfg.missions else self.map.nodes[0].id
-        x, y = self.map.position_m(start_node)
-        start = Pose(x, y, start_heading_rad(cfg, self.map), loop.time())
+        # The pose the devices were built for (the simulated world stands there); a
+        # factory that did not record one gets it computed here, once.
+        begin = devices.start if devices.start is not None else start_pose(cfg, self.map)
+        start = Pose(begin.x, begin.y, begin.heading_rad, loop.time())
         self.speed_loop = SpeedLoop(devices.motors, devices.motor_worker, cfg.motors, self.bus,
                                     cfg.runtime.loop_lag_warn_ms / 1e3)
         localizer = Localizer(self.bus, self.map, start,
@@ -296,7 +331,7 @@ class Daemon:
 
             observer = SimMissionObserver(devices.world, self.bus.pose)
         self.executor = PathExecutor(cfg, self.map, self.bus, self.context, observer)
-        gyro_tasks = []
+        gyro_tasks: list[tuple[str, Callable[[], Awaitable[object]], bool]] = []
         if devices.gyro is not None and devices.gyro_worker is not None:
             integrator = GyroIntegrator(devices.gyro, devices.gyro_worker, cfg.imu.rate_hz,
                                         self.bus)
@@ -362,30 +397,32 @@ class Daemon:
 
     # ------------------------------------------------------------------ shutdown
 
-    async def _shutdown(self, devices: Devices) -> None:
+    async def _stopping(self, exc_type: type[BaseException] | None,
+                        exc: BaseException | None, _tb: TracebackType | None) -> bool:
+        """The first step out, before any device closes: motors to zero, final report."""
+        if exc is not None:
+            self.emergency_stop("unhandled error")
+            self._fault = True
+            log.error("daemon_start_failed" if not self._tasks_started else "daemon_failed",
+                      error=_describe(exc))
         self.notifier.stopping()
         self.emergency_stop("shutdown")
         self._write_report(final=True)
+        return False  # never swallows the error
+
+    async def _close_device(self, name: str, close: Callable[[], object],
+                            worker: DeviceWorker) -> None:
+        """Close one device through its worker, within the stage's time limit. Logs and
+        returns on failure: the devices opened before it must still be closed."""
         timeout = self.cfg.runtime.shutdown_stage_timeout_s
-        closing: list[tuple[str, Any, Any]] = [
-            ("camera", devices.camera, devices.camera_worker),
-            ("rfid", devices.rfid, devices.rfid_worker),
-            ("motors", devices.motors, devices.motor_worker)]
-        if devices.gyro is not None and devices.gyro_worker is not None:
-            closing.insert(0, ("gyro", devices.gyro, devices.gyro_worker))
-        for name, device, worker in closing:
-            try:
-                await asyncio.wait_for(worker.call(device.close), timeout)
-            except TimeoutError:
-                log.error("driver_close_timeout", driver=name, timeout_s=timeout)
-            except Exception as exc:  # noqa: BLE001 - keep closing the others
-                log.error("driver_close_failed", driver=name, error=str(exc))
-        for worker in devices.workers():
-            worker.shutdown()
-        if self.speed_loop is not None:
-            log.info("speed_loop_timing", **self.speed_loop.stats.summary_ms())
-        self.exit_code = self._final_exit_code()
-        log.info("daemon_stopped", exit_code=self.exit_code)
+        try:
+            await asyncio.wait_for(worker.call(close), timeout)
+        except TimeoutError:
+            log.error("driver_close_timeout", driver=name, timeout_s=timeout)
+        except Exception as exc:  # noqa: BLE001 - keep closing the others
+            log.error("driver_close_failed", driver=name, error=str(exc))
+        else:
+            log.info("driver_closed", driver=name)
 
     def _write_report(self, final: bool) -> bool:
         """Write the report (if one was asked for). A failure is logged, never raised: the
@@ -405,11 +442,19 @@ class Daemon:
             return False
         return True
 
-    def _report_extra(self) -> dict:
-        extra = {}
+    def _report_extra(self) -> dict[str, Any]:
+        extra: dict[str, Any] = {}
+        floor = embedded_map(self.cfg.map)  # `alpha-n plot-run` draws the run on it
+        if floor is not None:
+            extra["map"] = floor
         if self.speed_loop is not None:
             extra["speed_loop_period_error"] = self.speed_loop.stats.summary_ms()
         if self.rfid_poller is not None:
-            extra["rfid"] = {"polls": self.rfid_poller.polls, "published": self.rfid_poller.published,
+            extra["rfid"] = {"polls": self.rfid_poller.polls,
+                             "published": self.rfid_poller.published,
                              "errors": dict(self.rfid_poller.errors)}
         return extra
+
+
+def _describe(exc: BaseException) -> str:
+    return f"{type(exc).__name__}: {exc}"

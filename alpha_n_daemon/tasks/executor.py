@@ -21,6 +21,7 @@ from alpha_n_daemon.driving.avoidance import ObstacleAvoider
 from alpha_n_daemon.messages import Pose, WheelCommand
 from alpha_n_daemon.mission.machine import MissionInputs, MissionMachine, MissionStep
 from alpha_n_daemon.mission_report import MissionResult
+from alpha_n_daemon.mission_track import MissionTrack
 from alpha_n_daemon.navigation.kinematics import twist_from_wheel_rpm
 from alpha_n_daemon.planning import FloorMap
 from alpha_n_daemon.runtime.bus import Bus
@@ -38,6 +39,10 @@ class MissionObserver(Protocol):
     def mission_started(self) -> None: ...
 
     def sample(self) -> None: ...
+
+    def true_position(self) -> tuple[float, float] | None:
+        """Where the robot really is now (the trajectory's truth column)."""
+        ...
 
     def mission_ended(self, result: MissionResult) -> None: ...
 
@@ -69,8 +74,14 @@ class PathExecutor:
         self.results.append(machine.result)
         if self.observer is not None:
             self.observer.mission_started()
+        track = MissionTrack(loop.time())
         try:
-            while not self._publish(machine.step(self._inputs(loop.time()))):
+            while True:
+                inputs = self._inputs(loop.time())
+                step = machine.step(inputs)
+                self._track(track, inputs, step)
+                if self._publish(step):
+                    break
                 await asyncio.sleep(self.period)
                 if self.observer is not None:
                     self.observer.sample()
@@ -80,6 +91,7 @@ class PathExecutor:
             raise
         finally:
             self._command(0.0, 0.0)
+            track.finish(machine.result, loop.time(), self.bus.pose.value, self._truth())
             if self.observer is not None:
                 self.observer.mission_ended(machine.result)
             self.context.mission_id = None
@@ -89,6 +101,19 @@ class PathExecutor:
         pose = self._pose()
         return MissionInputs(now, pose, self._velocity(), self.bus.obstacles.value,
                              tuple(self.bus.node_observations.drain()), pose.travelled_m)
+
+    def _track(self, track: MissionTrack, inputs: MissionInputs, step: MissionStep) -> None:
+        """What the report's trajectory, tag and relocation records need from this period."""
+        pose = inputs.pose
+        for obs in inputs.observations:
+            track.observed(obs, pose)
+        for event in step.events:
+            track.event(event.name, event.fields, inputs.now, pose)
+        if track.due(inputs.now, pose):
+            track.add(inputs.now, pose, self._truth())
+
+    def _truth(self) -> tuple[float, float] | None:
+        return None if self.observer is None else self.observer.true_position()
 
     def _publish(self, step: MissionStep) -> bool:
         """Send out one step's results; True when the mission is over."""

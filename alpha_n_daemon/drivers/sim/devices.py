@@ -16,6 +16,14 @@ from alpha_n_daemon.drivers.sim.world import SimTag, SimWorld
 from alpha_n_daemon.messages import Sighting
 
 
+def _sim_duty(name: str, duty: float) -> float:
+    """A finite duty, clamped to [-1, 1]; anything else is the caller's bug, raised as the
+    hardware drivers' check_duty raises it (ValueError)."""
+    if not math.isfinite(duty):
+        raise ValueError(f"{name} duty must be a finite number, got {duty!r}")
+    return max(-1.0, min(1.0, float(duty)))
+
+
 class SimMotorDriver(MotorDriver):
     def __init__(self, world: SimWorld):
         self.world = world
@@ -23,9 +31,11 @@ class SimMotorDriver(MotorDriver):
         self.stop_times: list[float] = []  # world time of every stop() (tests, logs)
 
     def set_outputs(self, left: float, right: float) -> None:
+        # Both checked before either wheel is touched: a NaN must not reach the clamp
+        # (max/min pass it through, or turn it into full duty, by argument order).
+        duties = (_sim_duty("left", left), _sim_duty("right", right))
         self.world.sync()
-        self.world.left.duty = max(-1.0, min(1.0, left))
-        self.world.right.duty = max(-1.0, min(1.0, right))
+        self.world.left.duty, self.world.right.duty = duties
 
     def read_encoders(self) -> EncoderReading:
         w = self.world
@@ -90,7 +100,8 @@ class SimRfidReader(RfidReader):
                 self._pass.pop(tag.node_id, None)
                 continue
             if tag.node_id not in self._pass:
-                self._pass[tag.node_id] = bool(w.rng.random() < w.cfg.simulation.tag_read_probability)
+                readable = w.rng.random() < w.cfg.simulation.tag_read_probability
+                self._pass[tag.node_id] = bool(readable)
             if self._pass[tag.node_id] and found is None:
                 found = tag
         return None if found is None else TagRead(found.uid, found.block)

@@ -15,8 +15,9 @@ Physics, deliberately simple but with the errors that matter to the robot:
   differs from `track_width_m`; the odometry does not know by how much;
 - the encoder counts the rim, quantised to counts, with a little read noise;
 - the robot moves by differential-drive kinematics from the two ground speeds;
-- tags lie at the map's nodes and along its corridors; obstacles are discs placed in grid coordinates, standing
-  or walking to a goal; the corridors' sides are walls (touching one is a collision).
+- tags lie at the map's nodes and along its corridors; obstacles are discs placed in grid
+  coordinates, standing or walking to a goal; the corridors' sides are walls (touching one is
+  a collision).
 """
 
 from __future__ import annotations
@@ -139,7 +140,9 @@ class SimWorld:
         cell = self.floor_map.cell_size_m
         for ob in sim.obstacles:
             start = (ob.col * cell, -ob.row * cell)
-            goal = None if ob.to_row is None else (ob.to_col * cell, -ob.to_row * cell)
+            # (the config allows both of to_row / to_col or neither)
+            goal = (None if ob.to_row is None or ob.to_col is None
+                    else (ob.to_col * cell, -ob.to_row * cell))
             self.obstacles.append(SimObstacleState(
                 start[0], start[1], ob.radius_m, ob.cls, ob.appear_at_s, ob.remove_at_s,
                 start=start, goal=goal, speed_mps=ob.speed_mps))
@@ -148,12 +151,14 @@ class SimWorld:
         self.wall_contacts = 0
         #: smallest gap between the robot's footprint and an obstacle since the last take
         self.min_obstacle_gap_m = math.inf
+        #: ... where and when: (t, robot x, y, obstacle x, y, obstacle's class)
+        self.min_obstacle_gap_at: tuple[float, float, float, float, float, str] | None = None
         self._touching_wall = False
         self._steps = 0
 
     @classmethod
     def at_node(cls, cfg: AlphaNConfig, floor_map: FloorMap, clock: Callable[[], float],
-                node_id: str, theta: float, counts_per_rev: float, free_rpm: float) -> "SimWorld":
+                node_id: str, theta: float, counts_per_rev: float, free_rpm: float) -> SimWorld:
         world = cls(cfg, floor_map, clock, counts_per_rev, free_rpm)
         world.x, world.y = floor_map.position_m(node_id)
         world.theta = theta
@@ -269,6 +274,7 @@ class SimWorld:
                 gap = distance - ob.radius_m - robot_radius
                 if gap < self.min_obstacle_gap_m:
                     self.min_obstacle_gap_m = gap
+                    self.min_obstacle_gap_at = (t, x, y, ob.x, ob.y, ob.cls)
             if touching and not ob.in_contact:
                 self.collisions += 1
                 self._log_contact(ob.cls)
@@ -305,6 +311,7 @@ class SimWorld:
     def take_min_obstacle_gap(self) -> float:
         """The smallest footprint-to-obstacle gap since the last call (inf: none seen)."""
         gap, self.min_obstacle_gap_m = self.min_obstacle_gap_m, math.inf
+        self.min_obstacle_gap_at = None
         return gap
 
     # ------------------------------------------------------------------ sensors
