@@ -5,6 +5,9 @@
   checkpoints and resume, the Fig. 3 curves; `--model-out` copies the best model out.
 - `evaluate`: mAP@0.5 and per-class AP, Table 2's 2-fold table, Fig. 4's path-blocked
   summary, PR and ROC PNGs (`--plots DIR`); `--json` prints the same numbers as JSON.
+  `--styles flat,low_light,degraded,plain` adds the leave-one-style-out protocol: each
+  style family's own held-out set, reported separately ("plain": the independent drawer
+  of detection/plain_scenes.py); `train --train-styles` picks the families trained on.
 - `detect`: run the configured model on image files; `--out` writes annotated images.
 
 The model architecture and thresholds come from the config's `[detector]` section (its
@@ -23,7 +26,7 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -31,10 +34,19 @@ from alpha_n_daemon.commands import CommandError, load_config_or_exit
 from alpha_n_daemon.config import RobotConfig
 from alpha_n_daemon.detection.camera_model import CameraConfig
 from alpha_n_daemon.detection.config import DetectorConfig
+from alpha_n_daemon.detection.synth_styles import DEFAULT_STYLE, STYLE_FAMILIES
+
+if TYPE_CHECKING:
+    from alpha_n_daemon.detection.datasets import UnknownPolicy
 
 #: lateral margin added to the robot's radius for "in the path" (metres)
 PATH_MARGIN_M = 0.05
 DEFAULT_PATH_LENGTH_M = 3.0
+#: style families: the generator's (trainable), and for evaluation also the independent
+#: drawer's ("plain" is plain_scenes.PLAIN_STYLE; importing that would load OpenCV for --help)
+GENERATOR_STYLES: tuple[str, ...] = STYLE_FAMILIES
+PLAIN_STYLE = "plain"
+EVAL_STYLES: tuple[str, ...] = (*GENERATOR_STYLES, PLAIN_STYLE)
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -116,10 +128,13 @@ def _camera(cfg: _Settings) -> Any:
     return CameraModel(cfg.camera)
 
 
-def _synthetic(n: int, seed: int, cfg: _Settings, path: Any, classes: Sequence[str]) -> Any:
+def _synthetic(n: int, seed: int, cfg: _Settings, path: Any, classes: Sequence[str],
+               styles: Sequence[str] = (DEFAULT_STYLE,)) -> Any:
     """Synthetic scenes of `classes` (the model's), rendered with the configured camera and
-    path rectangle, so their `path_blocked` flags mean what the evaluated decision tests."""
+    path rectangle, so their `path_blocked` flags mean what the evaluated decision tests;
+    `styles`: the generator's style families, cycled over the samples."""
     from alpha_n_daemon.detection.synth import RENDERABLE_CLASSES, SyntheticDataset
+    from alpha_n_daemon.detection.synth_styles import style_families
 
     bad = [c for c in classes if c not in RENDERABLE_CLASSES]
     if bad:
@@ -131,7 +146,46 @@ def _synthetic(n: int, seed: int, cfg: _Settings, path: Any, classes: Sequence[s
     return SyntheticDataset(
         n, seed, classes, (cam.width, cam.height), cam,
         path_half_width_m=path.half_width_m, path_length_m=path.length_m,
+        style=style_families(styles),
     )
+
+
+def _family_set(family: str, n: int, seed: int, cfg: _Settings, path: Any,
+                classes: Sequence[str]) -> Any:
+    """The held-out set of one style family: the generator's, or the independent drawer's
+    for "plain" (same camera, path rectangle and classes)."""
+    if family != PLAIN_STYLE:
+        return _synthetic(n, seed, cfg, path, classes, (family,))
+    from alpha_n_daemon.detection.plain_scenes import PlainSceneDataset
+
+    cam = _camera(cfg)
+    try:
+        return PlainSceneDataset(n, seed, classes, (cam.width, cam.height), cam,
+                                 path_half_width_m=path.half_width_m,
+                                 path_length_m=path.length_m)
+    except ValueError as exc:
+        raise CommandError(f"--styles plain: {exc}") from None
+
+
+def _parse_families(text: str, allowed: Sequence[str], option: str) -> tuple[str, ...]:
+    """Comma-separated family names, checked against `allowed`, in order, no repeats
+    ("all": every allowed family)."""
+    names = list(allowed) if text.strip() == "all" else [t.strip() for t in text.split(",")]
+    out: list[str] = []
+    for name in names:
+        if name not in allowed:
+            raise CommandError(f"{option}: unknown style family {name!r}; choose from "
+                               f"{', '.join(allowed)} (comma-separated) or 'all'")
+        if name not in out:
+            out.append(name)
+    if not out:
+        raise CommandError(f"{option}: no style family given")
+    return tuple(out)
+
+
+def _unknown_policy(args: argparse.Namespace) -> UnknownPolicy:
+    """What to do with annotations of classes not listed (--skip-unknown)."""
+    return "skip" if args.skip_unknown else "error"
 
 
 def _real_samples(args: argparse.Namespace, classes: Sequence[str]) -> list[Any] | None:
@@ -142,7 +196,7 @@ def _real_samples(args: argparse.Namespace, classes: Sequence[str]) -> list[Any]
         raise CommandError("give one of --voc and --coco, not both")
     if args.synthetic is not None and (args.voc or args.coco):
         raise CommandError("--synthetic cannot be combined with --voc/--coco")
-    unknown = "skip" if args.skip_unknown else "error"
+    unknown = _unknown_policy(args)
     try:
         if args.voc:
             return load_voc(args.voc, classes=classes, unknown=unknown)
@@ -187,6 +241,10 @@ def _register_train(dsub: argparse._SubParsersAction) -> None:
     p.add_argument("--min-delta", type=float, default=0.002,
                    help="smallest change that counts as an improvement (default 0.002)")
     p.add_argument("--no-flip", action="store_true", help="no horizontal-flip augmentation")
+    p.add_argument("--train-styles", default=None, metavar="FAMILIES",
+                   help="style families of the synthetic training and validation scenes, "
+                        f"comma-separated from {', '.join(GENERATOR_STYLES)} (default "
+                        f"{DEFAULT_STYLE}); leave one out to evaluate it as unseen")
     p.add_argument("--max-minutes", type=float, default=None,
                    help="stop cleanly after this much wall time")
     p.add_argument("--threads", type=int, default=None,
@@ -220,19 +278,25 @@ def run_train(args: argparse.Namespace) -> int:
     progress = not args.quiet
     t_start = time.monotonic()
     real = _real_samples(args, dcfg.classes)
-    unknown = "skip" if args.skip_unknown else "error"
+    unknown = _unknown_policy(args)
+    if real is not None and args.train_styles is not None:
+        raise CommandError("--train-styles applies to synthetic scenes, not --voc/--coco")
     if real is None:
         n = args.synthetic if args.synthetic is not None else args.default_n
         if n < 1 or args.val < 1:
             raise CommandError("--synthetic and --val must be >= 1")
-        train_ds = _synthetic(n, args.seed, cfg, path, dcfg.classes)
-        val_ds = _synthetic(args.val, args.seed + 1, cfg, path, dcfg.classes)
+        styles = _parse_families(args.train_styles or DEFAULT_STYLE, GENERATOR_STYLES,
+                                 "--train-styles")
+        # Validation draws on the same families: a held-out family stays unseen until
+        # `evaluate --styles` measures it.
+        train_ds = _synthetic(n, args.seed, cfg, path, dcfg.classes, styles)
+        val_ds = _synthetic(args.val, args.seed + 1, cfg, path, dcfg.classes, styles)
         train_set = prepare_samples(train_ds, dcfg, progress=progress, desc="rendering train",
                                     total=len(train_ds))
         val_set = prepare_samples(val_ds, dcfg, progress=progress, desc="rendering val",
                                   total=len(val_ds))
         data = {"source": "synthetic", "n_train": n, "seed": args.seed,
-                "n_val": args.val, "val_seed": args.seed + 1}
+                "n_val": args.val, "val_seed": args.seed + 1, "styles": list(styles)}
     else:
         if not 0 < args.val_fraction < 1:
             raise CommandError("--val-fraction must be between 0 and 1")
@@ -247,6 +311,10 @@ def run_train(args: argparse.Namespace) -> int:
                 "n_val": len(val_set), "split_seed": args.seed}
     if args.init_weights:
         data["init_weights"] = str(args.init_weights)
+    if real is None:
+        # Everything the weights have seen, so `evaluate` can tell unseen families apart.
+        before = _checkpoint_styles(args.init_weights) if args.init_weights else ()
+        data["seen_styles"] = [f for f in GENERATOR_STYLES if f in (*(before or ()), *styles)]
     try:
         options = TrainOptions(
             epochs=args.epochs, batch_size=args.batch_size, lr=args.lr, momentum=args.momentum,
@@ -298,6 +366,16 @@ def _register_evaluate(dsub: argparse._SubParsersAction) -> None:
     p.add_argument("--plots", metavar="DIR", help="write pr_curves.png and roc.png here")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--threads", type=int, default=None)
+    g = p.add_argument_group("style families (leave-one-style-out)")
+    g.add_argument("--styles", default=None, metavar="FAMILIES",
+                   help="also evaluate these style families' own held-out sets, "
+                        f"comma-separated from {', '.join(EVAL_STYLES)} or 'all' "
+                        f"({PLAIN_STYLE}: the independent scene drawer)")
+    g.add_argument("--style-images", type=int, default=None, metavar="N",
+                   help="images per style family (default: as many as the in-domain set)")
+    g.add_argument("--style-seed", type=int, default=None, metavar="S",
+                   help="seed of the style families' scenes (default: --seed, so the "
+                        "generator's families show the in-domain set's layouts)")
     _add_path(p)
     p.set_defaults(handler=run_evaluate)
 
@@ -325,10 +403,43 @@ def _model_from(cfg: _Settings, weights: str | None, from_config_file: bool) -> 
         raise CommandError(str(exc)) from None
 
 
+def _checkpoint_styles(path: str | Path | None) -> tuple[str, ...] | None:
+    """The style families a checkpoint's training scenes came from, over its whole lineage
+    (`--init-weights` included): as recorded, "textured" for synthetic training from before
+    style families, None when it was trained on real images or says nothing."""
+    from alpha_n_daemon.detection.model import load_checkpoint
+
+    if path is None:
+        return None
+    try:
+        extra = load_checkpoint(path)[2]
+    except (FileNotFoundError, ValueError):
+        return None
+    data = extra.get("data")
+    if not isinstance(data, dict) or data.get("source") != "synthetic":
+        return None
+    styles = data.get("seen_styles") or data.get("styles") or [DEFAULT_STYLE]
+    return tuple(str(x) for x in styles) if isinstance(styles, list) else None
+
+
+def _model_styles(cfg: _Settings, weights: str | None) -> tuple[str, ...] | None:
+    """`_checkpoint_styles` of the model `_model_from` runs."""
+    from alpha_n_daemon.detection.model import resolve_weights
+
+    return _checkpoint_styles(resolve_weights(weights if weights is not None
+                                              else cfg.detector.weights))
+
+
 def run_evaluate(args: argparse.Namespace) -> int:
     cfg = _load_cfg(args.config)
     _set_threads(args.threads or cfg.detector.torch_threads)
-    from alpha_n_daemon.detection.evaluate import evaluate_records, format_report
+    from alpha_n_daemon.detection.evaluate import (
+        EvaluationReport,
+        FamilyResult,
+        evaluate_records,
+        format_family_table,
+        format_report,
+    )
     from alpha_n_daemon.detection.train import predict_records, prepare_samples
 
     path = _path_geometry(args, cfg)
@@ -337,22 +448,42 @@ def run_evaluate(args: argparse.Namespace) -> int:
     threshold = dcfg.score_threshold if args.score_threshold is None else args.score_threshold
     if not 0 <= threshold <= 1:
         raise CommandError(f"--score-threshold must be in [0, 1], got {threshold}")
+    families = () if args.styles is None else _parse_families(args.styles, EVAL_STYLES,
+                                                                "--styles")
+    seen = _model_styles(cfg, args.weights)
+    # The in-domain set looks like what the model was trained on.
+    in_domain = tuple(f for f in GENERATOR_STYLES if f in (seen or ())) or (DEFAULT_STYLE,)
     real = _real_samples(args, dcfg.classes)
     if real is None:
         n = args.synthetic if args.synthetic is not None else args.default_n
         if n < 1:
             raise CommandError("--synthetic must be >= 1")
-        source: Any = _synthetic(n, args.seed, cfg, path, dcfg.classes)
+        source: Any = _synthetic(n, args.seed, cfg, path, dcfg.classes, in_domain)
         total = n
     else:
         source, total = real, len(real)
-    unknown = "skip" if args.skip_unknown else "error"
-    samples = prepare_samples(source, dcfg, unknown=unknown, progress=not args.json,
-                              desc="loading", total=total)
-    t0 = time.monotonic()
-    records = predict_records(model, samples, min(CURVE_SCORE_FLOOR, threshold))
-    seconds = time.monotonic() - t0
-    report = evaluate_records(records, dcfg.classes, _camera(cfg), path, threshold)
+    style_n = args.style_images if args.style_images is not None else total
+    if families and style_n < 1:
+        raise CommandError("--style-images must be >= 1")
+    style_seed = args.seed if args.style_seed is None else args.style_seed
+    unknown = _unknown_policy(args)
+    camera = _camera(cfg)
+
+    def evaluate(data: Any, count: int, desc: str) -> tuple[EvaluationReport, float]:
+        samples = prepare_samples(data, dcfg, unknown=unknown, progress=not args.json,
+                                  desc=desc, total=count)
+        t0 = time.monotonic()
+        records = predict_records(model, samples, min(CURVE_SCORE_FLOOR, threshold))
+        per_image = (time.monotonic() - t0) / max(1, len(records))
+        return evaluate_records(records, dcfg.classes, camera, path, threshold), per_image
+
+    report, seconds = evaluate(source, total, "loading")
+    results = []
+    for family in families:
+        data = _family_set(family, style_n, style_seed, cfg, path, dcfg.classes)
+        rep, sec = evaluate(data, style_n, f"rendering {family}")
+        results.append(FamilyResult(family, style_seed, None if seen is None else family in seen,
+                                    rep, sec))
     plots = {}
     if args.plots:
         from alpha_n_daemon.detection.plots import plot_pr_curves, plot_roc
@@ -365,11 +496,21 @@ def run_evaluate(args: argparse.Namespace) -> int:
     if args.json:
         d = report.as_dict()
         d["plots"] = plots
-        d["seconds_per_image"] = seconds / max(1, len(records))
+        d["seconds_per_image"] = seconds
+        d["in_domain_styles"] = list(in_domain) if real is None else None
+        d["trained_styles"] = None if seen is None else list(seen)
+        d["style_families"] = {r.style: r.as_dict() for r in results}
         print(json.dumps(_finite(d)))
         return 0
     print(format_report(report))
-    print(f"\n{seconds / max(1, len(records)) * 1000:.1f} ms per image (inference)")
+    print(f"\n{seconds * 1000:.1f} ms per image (inference)")
+    if results:
+        name = "in-domain" + (f" ({'+'.join(in_domain)})" if real is None else "")
+        own = FamilyResult(name, args.seed, True if real is None else None, report, seconds)
+        trained = "unknown" if seen is None else ", ".join(seen)
+        print(f"\nstyle families, each its own held-out set ({style_n} images, seed "
+              f"{style_seed}; trained on: {trained}):")
+        print(format_family_table([own, *results]))
     for name, p in plots.items():
         print(f"{name}: {p}")
     return 0

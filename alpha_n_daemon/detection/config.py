@@ -169,6 +169,7 @@ class DetectorConfig(StrictModel):
     @classmethod
     def _check_positive_list(cls, v: tuple[float, ...], info: ValidationInfo) -> tuple[float, ...]:
         name = info.field_name
+        assert name is not None  # always set for a field validator
         if not v:
             raise ValueError(f"[detector] {name}: need at least one value")
         if len(v) > 16:
@@ -184,6 +185,7 @@ class DetectorConfig(StrictModel):
     @classmethod
     def _check_stds(cls, v: tuple[float, ...], info: ValidationInfo) -> tuple[float, ...]:
         name = info.field_name
+        assert name is not None  # always set for a field validator
         top = _VALUE_LIMITS[name]
         if any(not (math.isfinite(x) and 0 < x <= top) for x in v):
             raise ValueError(f"[detector] {name}: every std must be > 0 and <= {top:g}, got "

@@ -21,7 +21,10 @@ Definitions used throughout (and in `alpha_n_daemon/models/README.md`):
   threshold lies in the path (`box_in_path`); the ground truth is the renderer's
   `path_blocked`. Its ROC score is the highest score of the in-path detections (0 when there
   are none), so "score >= threshold" reproduces the decision; the empiric ROC area is the
-  Mann-Whitney statistic (ties count one half).
+  Mann-Whitney statistic (ties count one half). Its precision is the share of images
+  called blocked that are, its recall the sensitivity.
+- **Style families** (`FamilyResult`): the same report on one style family's own held-out
+  set (leave-one-style-out: a family the model never trained on measures its look alone).
 """
 
 from __future__ import annotations
@@ -32,6 +35,7 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from alpha_n_daemon.detection.camera_model import CameraModel
 
@@ -132,12 +136,14 @@ def match_class(records: Sequence[ImageRecord], label: int, iou_threshold: float
     n_gt = 0
     for k, rec in enumerate(records):
         n_gt += int(np.sum((rec.gt_labels == label) & ~rec.gt_difficult))
-        for j in np.nonzero((rec.det_labels == label) & (rec.det_scores >= min_score))[0]:
-            entries.append((float(rec.det_scores[j]), k, int(j)))
+        for d in np.nonzero((rec.det_labels == label) & (rec.det_scores >= min_score))[0]:
+            entries.append((float(rec.det_scores[d]), k, int(d)))
     # Stable sort on score: equal scores keep image order, as the VOC devkit's sort does.
     entries.sort(key=lambda e: -e[0])
     used = {k: np.zeros(len(r.gt_labels), bool) for k, r in enumerate(records)}
-    scores, tp, fp = [], [], []
+    scores: list[float] = []
+    tp: list[bool] = []
+    fp: list[bool] = []
     for score, k, j in entries:
         rec = records[k]
         gt_idx = np.nonzero(rec.gt_labels == label)[0]
@@ -151,9 +157,13 @@ def match_class(records: Sequence[ImageRecord], label: int, iou_threshold: float
                 continue  # neither right nor wrong
             if not used[k][best]:
                 used[k][best] = True
-                scores.append(score), tp.append(True), fp.append(False)
+                scores.append(score)
+                tp.append(True)
+                fp.append(False)
                 continue
-        scores.append(score), tp.append(False), fp.append(True)
+        scores.append(score)
+        tp.append(False)
+        fp.append(True)
     return Matches(np.array(scores, np.float64), np.array(tp, bool), np.array(fp, bool), n_gt)
 
 
@@ -329,7 +339,9 @@ class GroundFootprint:
         return 0.5 * (self.lateral_max_m - self.lateral_min_m)
 
 
-def box_ground_footprint(box: Sequence[float], camera: CameraModel) -> GroundFootprint | None:
+def box_ground_footprint(
+    box: Sequence[float] | np.ndarray, camera: CameraModel
+) -> GroundFootprint | None:
     """Ground position of a box that stands on the floor: its bottom edge (v = y2) is where
     the object touches the floor, so the ray through the bottom-centre pixel meets the floor
     at its near edge. The box's left and right edges show the obstacle's far corners, so its
@@ -361,7 +373,9 @@ def footprint_in_path(fp: GroundFootprint | None, path: PathGeometry) -> bool:
     return lateral_gap <= path.half_width_m and fp.forward_m <= path.length_m
 
 
-def box_in_path(box: Sequence[float], camera: CameraModel, path: PathGeometry) -> bool:
+def box_in_path(
+    box: Sequence[float] | np.ndarray, camera: CameraModel, path: PathGeometry
+) -> bool:
     """Is an object with this image box (camera pixels) standing in the robot's path?"""
     return footprint_in_path(box_ground_footprint(box, camera), path)
 
@@ -383,13 +397,13 @@ def path_blocked_decision(boxes: np.ndarray, scores: np.ndarray, camera: CameraM
     """
     boxes = np.asarray(boxes, np.float64).reshape(-1, 4)
     scores = np.asarray(scores, np.float64).reshape(-1)
-    inside = np.array([box_in_path(b, camera, path) for b in boxes], bool)
+    inside = np.array([box_in_path(b, camera, path) for b in boxes], np.bool_)
     best = float(scores[inside].max()) if inside.any() else 0.0
     return PathDecision(bool(inside.any() and best >= score_threshold), best, inside)
 
 
 # ---------------------------------------------------------------------------- binary summary
-def roc_auc(labels: Sequence[bool], scores: Sequence[float]) -> float:
+def roc_auc(labels: ArrayLike, scores: ArrayLike) -> float:
     """Empiric ROC area: P(score of a positive > score of a negative), ties one half."""
     y = np.asarray(labels, bool)
     s = np.asarray(scores, np.float64)
@@ -401,7 +415,7 @@ def roc_auc(labels: Sequence[bool], scores: Sequence[float]) -> float:
     return float((greater + 0.5 * ties) / (len(pos) * len(neg)))
 
 
-def roc_curve(labels: Sequence[bool], scores: Sequence[float]) -> tuple[np.ndarray, np.ndarray]:
+def roc_curve(labels: ArrayLike, scores: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
     """(false-positive rate, true-positive rate) at every distinct threshold, from (0, 0)."""
     y = np.asarray(labels, bool)
     s = np.asarray(scores, np.float64)
@@ -440,17 +454,28 @@ class BinarySummary:
     def specificity(self) -> float:
         return self.tn / (self.tn + self.fp) if self.tn + self.fp else float("nan")
 
+    @property
+    def precision(self) -> float:
+        """Of the images called blocked, the share that were (nan when none was called)."""
+        return self.tp / (self.tp + self.fp) if self.tp + self.fp else float("nan")
+
+    @property
+    def recall(self) -> float:
+        """The sensitivity, by its detection name."""
+        return self.sensitivity
+
     def as_dict(self) -> dict[str, Any]:
         return {
             "n_cases": self.n_cases, "n_correct": self.n_correct, "accuracy": self.accuracy,
             "sensitivity": self.sensitivity, "specificity": self.specificity,
+            "precision": self.precision, "recall": self.recall,
             "pos_cases_missed": self.fn, "neg_cases_missed": self.fp,
             "tp": self.tp, "tn": self.tn, "roc_auc_empiric": self.auc,
             "score_threshold": self.score_threshold,
         }
 
 
-def binary_summary(truth: Sequence[bool], scores: Sequence[float],
+def binary_summary(truth: ArrayLike, scores: ArrayLike,
                    score_threshold: float) -> BinarySummary:
     """Confusion counts of "score >= threshold" against `truth`, plus the empiric AUC."""
     y = np.asarray(truth, bool)
@@ -568,6 +593,65 @@ def format_report(rep: EvaluationReport) -> str:
     return "\n".join(lines)
 
 
+# ---------------------------------------------------------------------------- style families
+@dataclass
+class FamilyResult:
+    """The evaluation of one style family's held-out set (leave-one-style-out protocol):
+    `seen_in_training` is whether the model's training scenes included the family (None
+    when the checkpoint does not say)."""
+
+    style: str
+    seed: int
+    seen_in_training: bool | None
+    report: EvaluationReport
+    seconds_per_image: float = 0.0
+
+    @property
+    def n_objects(self) -> int:
+        """Non-difficult ground-truth objects: mAP means something only when > 0."""
+        return sum(c.n_gt for c in self.report.map_result.per_class)
+
+    @property
+    def map50(self) -> float | None:
+        return self.report.map_result.map if self.n_objects else None
+
+    @property
+    def n_blocked(self) -> int:
+        return int(self.report.path_truth.sum())
+
+    def as_dict(self) -> dict[str, Any]:
+        p = self.report.path
+        return {
+            "style": self.style, "seed": self.seed, "seen_in_training": self.seen_in_training,
+            "n_images": self.report.n_images, "n_objects": self.n_objects,
+            "n_blocked": self.n_blocked, "map50": self.map50,
+            "path_accuracy": None if p is None else p.accuracy,
+            "path_precision": None if p is None else p.precision,
+            "path_recall": None if p is None else p.recall,
+            "detection": self.report.map_result.as_dict(),
+            "path_blocked": None if p is None else p.as_dict(),
+            "seconds_per_image": self.seconds_per_image,
+        }
+
+
+def format_family_table(results: Sequence[FamilyResult]) -> str:
+    """One line per style family: mAP@0.5 and the path-blocked accuracy, precision, recall."""
+    lines = [f"  {'family':<22}{'seen':>5}{'images':>8}{'blocked':>8}{'objects':>8}"
+             f"{'mAP@0.5':>9}{'accuracy':>10}{'precision':>10}{'recall':>8}{'ROC':>7}"]
+    for r in results:
+        p = r.report.path
+        seen = {True: "yes", False: "no", None: "?"}[r.seen_in_training]
+        m = "n/a" if r.map50 is None else f"{r.map50:.4f}"
+        acc, prec, rec, auc = ("n/a",) * 4 if p is None else (
+            _pct(p.accuracy), _pct(p.precision), _pct(p.recall),
+            "n/a" if not math.isfinite(p.auc) else f"{p.auc:.3f}")
+        lines.append(f"  {r.style:<22}{seen:>5}{r.report.n_images:>8}{r.n_blocked:>8}"
+                     f"{r.n_objects:>8}{m:>9}{acc:>10}{prec:>10}{rec:>8}{auc:>7}")
+    lines.append("  (accuracy, precision, recall: the path-blocked decision, in %; "
+                 "seen: the family was in the model's training scenes)")
+    return "\n".join(lines)
+
+
 # ---------------------------------------------------------------------------- running a model
 def run_detector(model: FasterRCNN, images: Sequence[np.ndarray],
                  score_threshold: float | None = None) -> list[tuple[np.ndarray, ...]]:
@@ -582,7 +666,7 @@ def run_detector(model: FasterRCNN, images: Sequence[np.ndarray],
         model.cfg = cfg.model_copy(update={"score_threshold": score_threshold})
     was_training = model.training
     model.eval()
-    out = []
+    out: list[tuple[np.ndarray, ...]] = []
     try:
         with torch.inference_mode():
             for img in images:

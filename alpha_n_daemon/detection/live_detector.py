@@ -54,9 +54,15 @@ if TYPE_CHECKING:
 class BoxDetections(Protocol):
     """What a detection model returns for one frame (`detection.model.Detections`)."""
 
-    boxes: Any  # [D, 4] (x1, y1, x2, y2) in the frame's pixels, tensor or array
-    scores: Any  # [D]
-    labels: Any  # [D] 1-based class labels
+    # read-only (so a frozen dataclass fits): tensors or arrays
+    @property
+    def boxes(self) -> Any: ...  # [D, 4] (x1, y1, x2, y2) in the frame's pixels
+
+    @property
+    def scores(self) -> Any: ...  # [D]
+
+    @property
+    def labels(self) -> Any: ...  # [D] 1-based class labels
 
 
 class DetectionModel(Protocol):
@@ -69,7 +75,7 @@ def _numpy(values: Any) -> np.ndarray:
     return np.asarray(values)
 
 
-def box_to_sighting(box: Sequence[float], cls: str, score: float,
+def box_to_sighting(box: Sequence[float] | np.ndarray, cls: str, score: float,
                     camera: CameraModel) -> Sighting | None:
     """One box (x1, y1, x2, y2 in pixels of `camera`'s image size) -> a Sighting from the
     lens, or None when its bottom edge does not meet the floor."""

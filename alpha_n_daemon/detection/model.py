@@ -66,6 +66,8 @@ class Detections:
 class FasterRCNN(nn.Module):
     """VGG16 conv1_1..conv5_3 -> RPN -> RoI pooling -> fc head, as configured by `cfg`."""
 
+    bbox_stds: Tensor  # a buffer (see __init__)
+
     def __init__(self, cfg: DetectorConfig):
         super().__init__()
         self.cfg = cfg

@@ -17,6 +17,7 @@ import matplotlib
 matplotlib.use("Agg")  # before pyplot: never try to open a window
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from numpy.typing import ArrayLike  # noqa: E402
 
 from alpha_n_daemon.detection.evaluate import MapResult, roc_curve  # noqa: E402
 
@@ -89,7 +90,7 @@ def plot_pr_curves(result: MapResult, path: str | Path) -> Path:
     return _save(fig, path)
 
 
-def plot_roc(truth: Sequence[bool], scores: Sequence[float], auc: float,
+def plot_roc(truth: ArrayLike, scores: ArrayLike, auc: float,
              path: str | Path) -> Path:
     """Fig. 4: ROC of the path-blocked decision (score = best in-path detection)."""
     fpr, tpr = roc_curve(truth, scores)

@@ -33,6 +33,7 @@ class RPNHead(nn.Module):
         self.bbox_pred = nn.Conv2d(mid_channels, 4 * num_anchors, 1)
         for layer in (self.conv, self.cls_logits, self.bbox_pred):
             nn.init.normal_(layer.weight, std=0.01)  # the reference design's init
+            assert layer.bias is not None  # each conv is made with a bias
             nn.init.zeros_(layer.bias)
 
     def forward(self, features: Tensor) -> tuple[Tensor, Tensor]:

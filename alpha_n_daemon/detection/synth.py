@@ -7,7 +7,8 @@ module is the public face of the renderer:
 - scene description: `Wall`, `Door`, `Obstacle`, `SceneStyle` (synth_world)
 - `render_view(camera, pose, walls, obstacles, style, rng) -> RenderedFrame` (synth_render);
   the daemon's simulated camera calls it with the robot's pose every frame
-- `random_scene(rng, classes)` (synth_scenes) for training scenes
+- `random_scene(rng, classes, style=...)` (synth_scenes) for training scenes, in one of the
+  style families of synth_styles ("textured", the default, "flat", "low_light", "degraded")
 - `SyntheticDataset` (in memory, sample i depends only on (seed, i)) and
   `generate_dataset` (writes images + Pascal VOC XML that `datasets.load_voc` reads back)
 """
@@ -17,7 +18,7 @@ from __future__ import annotations
 import math
 from collections.abc import Iterator, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, TypedDict
 
 import cv2
 import numpy as np
@@ -27,6 +28,12 @@ from alpha_n_daemon.detection.datasets import Sample, write_voc_xml
 from alpha_n_daemon.detection.synth_geometry import distance_to, in_path
 from alpha_n_daemon.detection.synth_render import RenderedFrame, render_view
 from alpha_n_daemon.detection.synth_scenes import random_scene, random_style
+from alpha_n_daemon.detection.synth_styles import (
+    DEFAULT_STYLE,
+    STYLE_FAMILIES,
+    StyleFamily,
+    style_families,
+)
 from alpha_n_daemon.detection.synth_world import (
     CORNER_CLASS,
     DOOR_CLASS,
@@ -43,11 +50,13 @@ __all__ = [
     "DOOR_CLASS",
     "OBSTACLE_CLASSES",
     "RENDERABLE_CLASSES",
+    "STYLE_FAMILIES",
     "Door",
     "Obstacle",
     "Pose2D",
     "RenderedFrame",
     "SceneStyle",
+    "StyleFamily",
     "SyntheticDataset",
     "Wall",
     "distance_to",
@@ -70,11 +79,23 @@ def _check_classes(classes: Sequence[str]) -> tuple[str, ...]:
     return out
 
 
+class _SceneOptions(TypedDict):
+    """The keyword arguments of `random_scene` that a SyntheticDataset fixes."""
+
+    p_empty: float
+    p_in_path: float
+    max_obstacles: int
+    path_half_width_m: float
+    path_length_m: float
+
+
 class SyntheticDataset:
     """`n` random scenes, rendered on demand. Sample i is a pure function of (seed, i) and
     the constructor arguments, so workers can share the work in any order.
 
     `classes`: what gets placed and annotated (obstacle classes and optionally "door").
+    `style`: the look's family, or several: sample i then takes `style[i % len(style)]`
+    (the layout of sample i is the same whatever its family).
     Extra `render_kwargs` go to `render_view` (e.g. `min_visible_fraction`).
     """
 
@@ -91,6 +112,7 @@ class SyntheticDataset:
         max_obstacles: int = 5,
         path_half_width_m: float = 0.25,
         path_length_m: float = 3.0,
+        style: StyleFamily | Sequence[StyleFamily] = DEFAULT_STYLE,
         **render_kwargs: Any,
     ) -> None:
         if n < 0:
@@ -98,10 +120,11 @@ class SyntheticDataset:
         self.n = n
         self.seed = int(seed)
         self.classes = _check_classes(classes)
+        self.styles = style_families(style)
         base = camera if camera is not None else CameraModel.default()
         w, h = image_size
         self.camera = base if (base.width, base.height) == (w, h) else base.with_image_size(w, h)
-        self.scene_kwargs = dict(
+        self.scene_kwargs = _SceneOptions(
             p_empty=p_empty, p_in_path=p_in_path, max_obstacles=max_obstacles,
             path_half_width_m=path_half_width_m, path_length_m=path_length_m,
         )
@@ -112,10 +135,15 @@ class SyntheticDataset:
     def __len__(self) -> int:
         return self.n
 
+    def style_of(self, i: int) -> StyleFamily:
+        """The style family of sample i."""
+        return self.styles[i % len(self.styles)]
+
     def scene(self, i: int) -> tuple[Pose2D, list[Wall], list[Obstacle], SceneStyle]:
         """The scene of sample i."""
         self._check_index(i)
-        return random_scene(self._rng(i, 0), self.classes, camera=self.camera, **self.scene_kwargs)
+        return random_scene(self._rng(i, 0), self.classes, camera=self.camera,
+                            style=self.style_of(i), **self.scene_kwargs)
 
     def frame(self, i: int) -> RenderedFrame:
         """Sample i with its full ground truth (distances, visibility, path flags)."""
@@ -137,7 +165,8 @@ class SyntheticDataset:
             height=h,
             image_id=f"synth-{self.seed}-{i:06d}",
             distances=f.distances,
-            meta={"path_blocked": f.path_blocked, "truncated": f.truncated},
+            meta={"path_blocked": f.path_blocked, "truncated": f.truncated,
+                  "style": self.style_of(i)},
         )
 
     def __iter__(self) -> Iterator[Sample]:

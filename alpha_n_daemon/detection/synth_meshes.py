@@ -535,17 +535,22 @@ def _local_mesh(
 @lru_cache(maxsize=1024)
 def build_mesh(o: Obstacle) -> Mesh:
     """The obstacle in world coordinates. Cached twice over: per obstacle (they are
-    immutable), and per shape, so an obstacle that moves only costs a rigid transform."""
+    immutable), and per shape, so an obstacle that moves only costs a rigid transform
+    (or a repaint: `paint` replaces the colours, never the shape)."""
     local = _local_mesh(o.cls, o.dims, o.colour, o.variant)
     c, s = math.cos(o.yaw), math.sin(o.yaw)
     rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
     shift = np.array([o.x, o.y, 0.0])
+    colours = local.colours
+    if o.paint is not None:
+        colours = np.broadcast_to(np.asarray(o.paint, np.float32), local.colours.shape)
     moved = replace(
         local,
         vertices=local.vertices @ rot.T + shift,
         normals=local.normals @ rot.T,
         points=local.points @ rot.T + shift,
         part_centres=local.part_centres @ rot.T + shift,
+        colours=colours,
     )
     for arr in (moved.vertices, moved.normals, moved.points):
         arr.setflags(write=False)

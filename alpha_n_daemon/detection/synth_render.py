@@ -16,7 +16,7 @@ One frame, step by step:
    with their decals. Surfaces are flat-shaded and fade towards the far colour with
    distance. Each polygon is also drawn into an instance-id buffer.
 3. Camera artefacts: linear motion blur, lighting (gain, gradient, vignetting, colour cast),
-   sensor noise, JPEG re-encoding. None of them moves a box.
+   sensor noise, a tone curve, JPEG re-encoding. None of them moves a box.
 
 Boxes come from geometry, not pixels: the min/max of the projected solid vertices (after
 clipping at the near plane); for an object cut by the image border, the extent of its
@@ -33,10 +33,11 @@ x1, y1, x2, y2 in that frame, within [0, W] x [0, H].
 from __future__ import annotations
 
 import math
-from collections.abc import Collection, Sequence
+from collections.abc import Collection, Iterator, Sequence
 from dataclasses import dataclass
 from functools import lru_cache
 from graphlib import CycleError, TopologicalSorter
+from typing import overload
 
 import cv2
 import numpy as np
@@ -72,6 +73,7 @@ from alpha_n_daemon.detection.synth_meshes import Mesh, build_mesh
 from alpha_n_daemon.detection.synth_textures import (
     FLOOR_LEVELS,
     floor_texture,
+    gamma_lut,
     lighting_map,
     motion_blur_kernel,
     noise_bank,
@@ -83,7 +85,6 @@ from alpha_n_daemon.detection.synth_world import (
     SceneStyle,
     Wall,
 )
-
 
 
 @dataclass(frozen=True, eq=False)
@@ -171,15 +172,17 @@ class Canvas:
         """Camera-frame convex polygon -> pixel polygon, clipped at the near plane and,
         when huge, to a guard box. None when nothing is left."""
         if pc[:, 2].min() < NEAR_M:
-            pc = clip_near(pc)
-            if pc is None:
+            clipped = clip_near(pc)
+            if clipped is None:
                 return None
+            pc = clipped
         uv = self.to_pixels(pc)
         if np.abs(uv).max() > self.guard:
             g = self.guard / 2
-            uv = clip_box(uv, -g, -g, g + self.W, g + self.H)
-            if uv is None:
+            boxed = clip_box(uv, -g, -g, g + self.W, g + self.H)
+            if boxed is None:
                 return None
+            uv = boxed
         return uv
 
     def fill(self, uv: np.ndarray, colour: Sequence[float], ident: int) -> None:
@@ -383,27 +386,28 @@ def _make_items(
         dx, dy = x - cx, y - cy
         return ch * dx + sh * dy, -sh * dx + ch * dy
 
+    def outlines() -> Iterator[tuple[str, int, list[tuple[float, float]], bool]]:
+        """(kind, index, outline relative to the camera, closed) of each wall, then each
+        obstacle."""
+        for i, wall in enumerate(walls):
+            yield "wall", i, [rel(wall.x1, wall.y1), rel(wall.x2, wall.y2)], False
+        for i, obstacle in enumerate(obstacles):
+            yield "obstacle", i, [rel(x, y) for x, y in footprint_cached(obstacle)], True
+
     items: list[_Item] = []
-    for kind, seq in (("wall", walls), ("obstacle", obstacles)):
-        for i, obj in enumerate(seq):
-            if kind == "wall":
-                raw = [rel(obj.x1, obj.y1), rel(obj.x2, obj.y2)]
-                closed = False
-            else:
-                raw = [rel(x, y) for x, y in footprint_cached(obj)]
-                closed = True
-            pts = clip_front_2d(raw, closed, near2d)
-            if len(pts) < 2:
-                continue
-            angles = [math.atan2(l_, f) for f, l_ in pts]
-            amin, amax = min(angles), max(angles)
-            if amax < -lim or amin > lim:
-                continue
-            mid = 0.5 * (max(amin, -lim) + min(amax, lim))
-            d = ray_distance(pts, closed, mid)
-            if not math.isfinite(d):
-                d = min(math.hypot(f, l_) for f, l_ in pts)
-            items.append(_Item(kind, i, pts, closed, amin, amax, d))
+    for kind, i, raw, closed in outlines():
+        pts = clip_front_2d(raw, closed, near2d)
+        if len(pts) < 2:
+            continue
+        angles = [math.atan2(l_, f) for f, l_ in pts]
+        amin, amax = min(angles), max(angles)
+        if amax < -lim or amin > lim:
+            continue
+        mid = 0.5 * (max(amin, -lim) + min(amax, lim))
+        d = ray_distance(pts, closed, mid)
+        if not math.isfinite(d):
+            d = min(math.hypot(f, l_) for f, l_ in pts)
+        items.append(_Item(kind, i, pts, closed, amin, amax, d))
     return items
 
 
@@ -447,6 +451,10 @@ def _light(style: SceneStyle) -> np.ndarray:
 WALL_SEGMENT_M = 1.0  # walls are shaded per segment of about this length
 
 
+@overload
+def _haze(style: SceneStyle, distance: np.ndarray) -> np.ndarray: ...
+@overload
+def _haze(style: SceneStyle, distance: float) -> float: ...
 def _haze(style: SceneStyle, distance: np.ndarray | float) -> np.ndarray | float:
     """Fraction of the far colour mixed into a surface at `distance`: far things fade."""
     return 1.0 - np.exp(-np.asarray(distance) / style.fog_distance_m)
@@ -539,18 +547,18 @@ def _draw_wall(
     for i, is_front in enumerate(front.tolist()):
         if is_front:
             if big[k]:
-                polys[i] = canvas.polygon_uv(pc[i])
-                if polys[i] is not None and not _outside(polys[i], W, H):
-                    canvas.fill(polys[i], colours[i], ids[i])
+                poly = polys[i] = canvas.polygon_uv(pc[i])
+                if poly is not None and not _outside(poly, W, H):
+                    canvas.fill(poly, colours[i], ids[i])
             else:
                 polys[i] = uv[k]
                 if not off[k]:
                     canvas.fill_fixed(fx[k], colours[i], ids[i])
             k += 1
         elif zmax[i] > NEAR_M:
-            polys[i] = canvas.polygon_uv(pc[i])
-            if polys[i] is not None and not _outside(polys[i], W, H):
-                canvas.fill(polys[i], colours[i], ids[i])
+            poly = polys[i] = canvas.polygon_uv(pc[i])
+            if poly is not None and not _outside(poly, W, H):
+                canvas.fill(poly, colours[i], ids[i])
     return [(door_ids[k], polys[i]) for k, i in enumerate(g.frames)]
 
 
@@ -607,7 +615,8 @@ def _draw_obstacle(
     part_rank[np.argsort(-part_d, kind="stable")] = np.arange(len(part_d))
     depth = np.einsum("ij,ij->i", to_cam[body], to_cam[body])
     order = body[np.lexsort((-depth, part_rank[mesh.face_part[body]]))]
-    faces, decals = mesh.faces, mesh.decals
+    faces = mesh.faces
+    decals = mesh.decals if style.decals else {}
     for f in order.tolist():
         for g in (f, *decals.get(f, ())):
             if fast:
@@ -628,7 +637,7 @@ def _post_process(
     img: np.ndarray, style: SceneStyle, rng: np.random.Generator | None
 ) -> np.ndarray:
     """Camera artefacts, in the order the light meets them: motion blur, lighting and lens
-    falloff, sensor noise, then JPEG compression."""
+    falloff, sensor noise, the tone curve, then JPEG compression."""
     H, W = img.shape[:2]
     if style.motion_blur_px >= 1.0:
         k = motion_blur_kernel(round(style.motion_blur_px, 1), round(style.motion_blur_angle_deg))
@@ -645,10 +654,13 @@ def _post_process(
             f += style.noise_sigma * bank[oy : oy + H, ox : ox + W]
         np.clip(f, 0, 255, out=f)
         img = f.astype(np.uint8)
+    if style.gamma != 1.0:
+        img = cv2.LUT(img, gamma_lut(style.gamma))
     if style.jpeg_quality is not None:
         ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, int(style.jpeg_quality)])
-        if ok:
-            img = cv2.imdecode(buf, cv2.IMREAD_COLOR)
+        decoded = cv2.imdecode(buf, cv2.IMREAD_COLOR) if ok else None
+        if decoded is not None:
+            img = decoded
     return img
 
 

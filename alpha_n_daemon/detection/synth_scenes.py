@@ -11,13 +11,15 @@ label.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
+from typing import TypeVar
 
 import numpy as np
 
 from alpha_n_daemon.detection.camera_model import CameraModel, Pose2D
 from alpha_n_daemon.detection.synth_geometry import distance_to, in_path
+from alpha_n_daemon.detection.synth_styles import DEFAULT_STYLE, StyleFamily, apply_style_family
 from alpha_n_daemon.detection.synth_world import (
     BGR,
     OBSTACLE_CLASSES,
@@ -60,8 +62,17 @@ FLOORS: dict[str, list[tuple[BGR, BGR]]] = {
 }
 
 
-def _choice(rng: np.random.Generator, seq: Sequence):  # type: ignore[no-untyped-def]
+_T = TypeVar("_T")
+
+
+def _choice(rng: np.random.Generator, seq: Sequence[_T]) -> _T:
     return seq[int(rng.integers(len(seq)))]
+
+
+def _bgr(channels: Iterable[int]) -> BGR:
+    """Three channel values as a BGR triple."""
+    b, g, r = channels
+    return (b, g, r)
 
 
 def random_style(rng: np.random.Generator) -> SceneStyle:
@@ -69,8 +80,8 @@ def random_style(rng: np.random.Generator) -> SceneStyle:
     floor = _choice(rng, ["tiles", "tiles", "wood", "carpet", "plain"])
     c1, c2 = _choice(rng, FLOORS[floor])
     jit = rng.normal(0, 8, 3)
-    c1 = tuple(int(np.clip(c + j, 0, 255)) for c, j in zip(c1, jit))
-    c2 = tuple(int(np.clip(c + j, 0, 255)) for c, j in zip(c2, jit))
+    c1 = _bgr(int(np.clip(c + j, 0, 255)) for c, j in zip(c1, jit))
+    c2 = _bgr(int(np.clip(c + j, 0, 255)) for c, j in zip(c2, jit))
     scale = {"tiles": rng.uniform(0.25, 0.6), "wood": rng.uniform(0.1, 0.2),
              "carpet": rng.uniform(0.3, 0.6), "plain": rng.uniform(0.4, 1.0)}[floor]
     az = rng.uniform(0, 2 * math.pi)
@@ -82,12 +93,12 @@ def random_style(rng: np.random.Generator) -> SceneStyle:
     cast = (float(cb), float(cg), float(cr))
     return SceneStyle(
         floor=floor,
-        floor_colour=c1,  # type: ignore[arg-type]
-        floor_colour2=c2,  # type: ignore[arg-type]
+        floor_colour=c1,
+        floor_colour2=c2,
         floor_scale_m=float(scale),
         texture_seed=int(rng.integers(2**31)),
         ceiling_colour=_choice(rng, [(215, 215, 210), (235, 235, 235), (190, 195, 200)]),
-        far_colour=tuple(int(x) for x in rng.integers(25, 90, 3)),  # type: ignore[arg-type]
+        far_colour=_bgr(int(x) for x in rng.integers(25, 90, 3)),
         light_dir=(horiz * math.cos(az), horiz * math.sin(az), 1.0),
         ambient=float(rng.uniform(0.4, 0.7)),
         fog_distance_m=float(rng.uniform(8, 25)),
@@ -139,7 +150,7 @@ def _doors(
     return tuple(doors)
 
 
-def _wall_factory(rng: np.random.Generator):  # type: ignore[no-untyped-def]
+def _wall_factory(rng: np.random.Generator) -> Callable[..., Wall]:
     colour = _choice(rng, WALL_COLOURS)
     base = _choice(rng, BASEBOARDS)
     height = float(rng.uniform(2.3, 3.0))
@@ -285,6 +296,7 @@ def random_scene(
     max_obstacles: int = 5,
     path_half_width_m: float = 0.25,
     path_length_m: float = 3.0,
+    style: StyleFamily = DEFAULT_STYLE,
 ) -> tuple[Pose2D, list[Wall], list[Obstacle], SceneStyle]:
     """One random scene: (pose, walls, obstacles, style), all in world coordinates.
 
@@ -293,6 +305,7 @@ def random_scene(
     overall about `p_in_path` of the scenes have an obstacle in the path rectangle ahead
     (the same rectangle `render_view` uses for `in_path`), all other obstacles being kept
     out of it. `camera` (default: the Pi camera) decides which bearings are in view.
+    `style`: the look's family (synth_styles); the layout does not depend on it.
     """
     obstacle_classes = [c for c in classes if c in OBSTACLE_CLASSES]
     unknown = [c for c in classes if c not in RENDERABLE_CLASSES]
@@ -307,7 +320,7 @@ def random_scene(
     camera = camera if camera is not None else CameraModel.default()
     kind = rng.random()
     layout = _corridor(rng) if kind < 0.45 else _room(rng) if kind < 0.85 else _junction(rng)
-    style = random_style(rng)
+    look = random_style(rng)
     placer = _Placer(layout, camera, path_half_width_m, path_length_m)
     half_fov = math.atan(camera.cx / camera.fx)
     if obstacle_classes and rng.random() >= p_empty:
@@ -337,7 +350,10 @@ def random_scene(
                 cls = _choice(rng, obstacle_classes)
                 if placer.try_place(rng, cls, rng_ * math.cos(brg), rng_ * math.sin(brg), False):
                     break
-    return _transform(rng, layout, placer.placed, style)
+    pose, walls, obstacles, look = _transform(rng, layout, placer.placed, look)
+    # After everything the textured look draws, so that stream stays as it was.
+    walls, obstacles, look = apply_style_family(style, rng, walls, obstacles, look)
+    return pose, walls, obstacles, look
 
 
 def _transform(
@@ -360,7 +376,7 @@ def _transform(
     obs = []
     for o in obstacles:
         x, y = move(o.x, o.y)
-        obs.append(Obstacle(o.cls, x, y, o.yaw + phi, o.size, o.colour, o.variant))
+        obs.append(Obstacle(o.cls, x, y, o.yaw + phi, o.size, o.colour, o.variant, o.paint))
     px, py = move(layout.pose.x, layout.pose.y)
     heading = math.remainder(layout.pose.heading + phi, 2 * math.pi)
     return Pose2D(px, py, heading), walls, obs, style

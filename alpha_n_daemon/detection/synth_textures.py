@@ -16,6 +16,7 @@ import numpy as np
 
 from alpha_n_daemon.detection.synth_world import SceneStyle
 
+
 @dataclass(frozen=True)
 class LevelSpec:
     """One floor texture level (a crude mip-map, so distant tiles do not alias into moire):
@@ -162,7 +163,15 @@ def _plain(style: SceneStyle, rng: np.random.Generator) -> tuple[np.ndarray, flo
     return tex, mpt
 
 
-_FLOORS = {"tiles": _tiles, "wood": _wood, "carpet": _carpet, "plain": _plain}
+def _flat(style: SceneStyle, rng: np.random.Generator) -> tuple[np.ndarray, float]:
+    # One colour, no pattern: the untextured look (the rng is not needed, nothing varies).
+    size = 64
+    tex = np.empty((size, size, 3), np.float32)
+    tex[:] = np.array(style.floor_colour, np.float32)
+    return tex, max(0.004, style.floor_scale_m / size)
+
+
+_FLOORS = {"tiles": _tiles, "wood": _wood, "carpet": _carpet, "plain": _plain, "flat": _flat}
 
 
 def floor_shade(style: SceneStyle) -> float:
@@ -208,9 +217,8 @@ def _floor_texture(style: SceneStyle) -> FloorTexture:
         tiled.setflags(write=False)
         levels.append(FloorLevel(tiled, mpt * spec.downsample, period_m, before))
     mean = np.asarray(tex.reshape(-1, 3).mean(0), np.float32)
-    return FloorTexture(
-        levels=tuple(levels), mean_colour=mean, border=tuple(float(c) for c in mean)
-    )
+    b, g, r = (float(c) for c in mean)
+    return FloorTexture(levels=tuple(levels), mean_colour=mean, border=(b, g, r))
 
 
 @lru_cache(maxsize=8)
@@ -267,3 +275,12 @@ def motion_blur_kernel(length_px: float, angle_deg: float) -> np.ndarray:
         k[size // 2, size // 2] = 1.0
         return k
     return k / total
+
+
+@lru_cache(maxsize=64)
+def gamma_lut(gamma: float) -> np.ndarray:
+    """256-entry uint8 table of 255 * (i / 255) ** gamma, for cv2.LUT."""
+    x = np.arange(256, dtype=np.float64) / 255.0
+    lut = np.round(255.0 * x**gamma).astype(np.uint8)
+    lut.setflags(write=False)
+    return lut

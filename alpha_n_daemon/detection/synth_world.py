@@ -109,7 +109,9 @@ class Obstacle:
     `size` is (length, width, height) in metres of its bounding box in its own frame
     (length along yaw); None takes the class default. `colour` is the main colour (None:
     class default); `variant` seeds the class's details (tape layout, leg pose, shoe colour,
-    chair type), so two obstacles with the same fields look the same.
+    chair type), so two obstacles with the same fields look the same. `paint` (None: off)
+    gives every face that one colour instead, without touching the shape (which `colour`
+    may: the details are drawn after it): the "flat" style family's bare look.
     """
 
     cls: str
@@ -119,6 +121,7 @@ class Obstacle:
     size: tuple[float, float, float] | None = None
     colour: BGR | None = None
     variant: int = 0
+    paint: BGR | None = None
 
     def __post_init__(self) -> None:
         if self.cls not in OBSTACLE_CLASSES:
@@ -130,6 +133,7 @@ class Obstacle:
                 f"Obstacle {self.cls}: size must be 3 positive metres, got {self.size}"
             )
         _check_colour(f"Obstacle {self.cls}.colour", self.colour)
+        _check_colour(f"Obstacle {self.cls}.paint", self.paint)
 
     @property
     def dims(self) -> tuple[float, float, float]:
@@ -153,7 +157,7 @@ class SceneStyle:
     defaults (no blur, no noise, no JPEG), which is what the daemon's simulated camera uses
     unless told otherwise."""
 
-    floor: str = "tiles"  # tiles | wood | carpet | plain
+    floor: str = "tiles"  # tiles | wood | carpet | plain | flat (one uniform colour)
     floor_colour: BGR = (165, 170, 172)
     floor_colour2: BGR = (120, 125, 128)  # grout, plank contrast, carpet fleck
     floor_scale_m: float = 0.40  # tile side or plank width
@@ -173,9 +177,11 @@ class SceneStyle:
     motion_blur_angle_deg: float = 90.0  # 90: vertical streaks (driving forward), 0: turning
     noise_sigma: float = 0.0  # Gaussian sensor noise, grey levels
     jpeg_quality: int | None = None  # re-encode through JPEG at this quality (None: no)
+    decals: bool = True  # tape, labels, soles, zips on obstacles (False: bare solids)
+    gamma: float = 1.0  # tone curve out = in ** gamma after the noise (> 1: darker, harsher)
 
     def __post_init__(self) -> None:
-        if self.floor not in ("tiles", "wood", "carpet", "plain"):
+        if self.floor not in ("tiles", "wood", "carpet", "plain", "flat"):
             raise ValueError(f"SceneStyle.floor: unknown floor {self.floor!r}")
         if not 0.02 <= self.floor_scale_m <= 5.0:
             raise ValueError(f"SceneStyle.floor_scale_m: {self.floor_scale_m} outside 0.02-5")
@@ -187,6 +193,8 @@ class SceneStyle:
             raise ValueError("SceneStyle: blur, noise and vignetting must be >= 0")
         if not 0.0 <= self.contact_shadow <= 1.0:
             raise ValueError(f"SceneStyle.contact_shadow: {self.contact_shadow} outside 0-1")
+        if not 0.2 <= self.gamma <= 5.0:
+            raise ValueError(f"SceneStyle.gamma: {self.gamma} outside 0.2-5")
         if self.fog_distance_m <= 0:
             raise ValueError(f"SceneStyle.fog_distance_m: must be > 0, got {self.fog_distance_m}")
         for name in ("floor_colour", "floor_colour2", "ceiling_colour", "far_colour"):

@@ -130,7 +130,8 @@ def _tqdm_interval() -> float:
     return 0.5 if sys.stderr.isatty() else 30.0
 
 
-def collate(samples: Sequence[TrainSample], cfg: DetectorConfig, flip: Sequence[bool] | None = None
+def collate(samples: Sequence[TrainSample], cfg: DetectorConfig,
+            flip: Sequence[bool] | np.ndarray | None = None
             ) -> tuple[Tensor, list[dict[str, Tensor]], list[tuple[int, int]]]:
     """Normalise, optionally mirror, and zero-pad a batch (zero = the mean colour after
     normalisation). Returns (images [N, 3, H, W], targets, valid (height, width) per image)."""
@@ -273,7 +274,7 @@ class EarlyStopping:
 def _eval_mode_losses(model: nn.Module) -> list[nn.Module]:
     """Put dropout and BatchNorm in eval mode while the model computes losses (train
     mode), so a validation loss neither uses dropout nor moves BN's running statistics."""
-    changed = []
+    changed: list[nn.Module] = []
     for m in model.modules():
         if isinstance(m, (nn.Dropout, nn.modules.batchnorm._BatchNorm)) and m.training:
             m.eval()
@@ -408,8 +409,9 @@ class Trainer:
     # -------------------------------------------------------------- set-up
     def _make_optimizer(self) -> torch.optim.Optimizer:
         # Weight decay on weights only: decaying biases and BN's scale/shift only hurts.
-        decay, no_decay = [], []
-        for name, p in self.model.named_parameters():
+        decay: list[torch.nn.Parameter] = []
+        no_decay: list[torch.nn.Parameter] = []
+        for _name, p in self.model.named_parameters():
             if not p.requires_grad:
                 continue
             (no_decay if p.dim() == 1 else decay).append(p)
@@ -510,6 +512,7 @@ class Trainer:
             losses = self.model(images, targets, sizes)
             assert isinstance(losses, dict)
             total = sum(losses.values())
+            assert isinstance(total, Tensor)  # the model returns at least one loss
             if not torch.isfinite(total):
                 raise FloatingPointError(
                     f"epoch {epoch} step {step}: loss is {float(total)} "
