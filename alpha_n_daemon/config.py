@@ -26,10 +26,9 @@ import typing
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal
 
-from pydantic import (BaseModel, ConfigDict, Field, TypeAdapter, ValidationError,
-                      model_validator)
+from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError, model_validator
 from pydantic.fields import FieldInfo
 
 from alpha_n_daemon.config_base import StrictModel
@@ -98,7 +97,7 @@ class RobotConfig(StrictModel):
     slow_distance_m: float = Field(default=1.2, gt=0, le=50)
 
     @model_validator(mode="after")
-    def _slow_before_stop(self) -> "RobotConfig":
+    def _slow_before_stop(self) -> RobotConfig:
         if self.slow_distance_m < self.stop_distance_m:
             raise ValueError("slow_distance_m must be at least stop_distance_m")
         return self
@@ -125,7 +124,7 @@ class SimObstacle(StrictModel):
     speed_mps: float = Field(default=0.0, ge=0, le=3)  # ... at this speed, then stands there
 
     @model_validator(mode="after")
-    def _moves_somewhere(self) -> "SimObstacle":
+    def _moves_somewhere(self) -> SimObstacle:
         if (self.to_row is None) != (self.to_col is None):
             raise ValueError("give both to_row and to_col (or neither)")
         if self.to_row is not None and self.speed_mps <= 0:
@@ -241,8 +240,9 @@ def _valid_value(model: type[StrictModel], name: str, value: object) -> bool:
     adapter = _FIELD_ADAPTERS.get((model, name))
     if adapter is None:
         field = model.model_fields[name]
-        adapter = TypeAdapter(Annotated[field.annotation, *field.metadata],
-                              config=ConfigDict(strict=True, allow_inf_nan=False))
+        # a type form built at run time: no static type to give it
+        annotation: Any = Annotated[field.annotation, *field.metadata]
+        adapter = TypeAdapter(annotation, config=ConfigDict(strict=True, allow_inf_nan=False))
         _FIELD_ADAPTERS[model, name] = adapter
     try:
         adapter.validate_python(value)

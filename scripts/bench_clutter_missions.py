@@ -2,9 +2,10 @@
 
 Each seed scatters 3-5 obstacles (boxes, bins, chairs) along the shipped map's route A-D-E-F,
 each leaving a passable gap, and runs the delivery A -> F once with the obstacles and once
-without (the baseline; no wheel slip, so relocations do not muddy the path length). Reports the success rate (completed, no contact), the minimum
-clearance between the robot's footprint and any obstacle or wall, the extra path length
-against the obstacle-free run, and the local planner's time per control step.
+without (the baseline; no wheel slip, so relocations do not muddy the path length). Reports
+the success rate (completed, no contact), the minimum clearance between the robot's footprint
+and any obstacle or wall, the extra path length against the obstacle-free run, and the local
+planner's time per control step.
 
     .venv/bin/python scripts/bench_clutter_missions.py [--runs 200]
 """
@@ -24,10 +25,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from alpha_n_daemon.config import load_config, validate_config  # noqa: E402
 from alpha_n_daemon.navigation.local_planner import LocalPlanner  # noqa: E402
-from alpha_n_daemon.runtime.logging import configure_logging  # noqa: E402
+from alpha_n_daemon.runtime.logging import (
+    MissionContext,  # noqa: E402
+    configure_logging,  # noqa: E402
+)
 from alpha_n_daemon.runtime.supervisor import Daemon  # noqa: E402
 from alpha_n_daemon.runtime.virtual_time import VirtualTimeLoop  # noqa: E402
-from alpha_n_daemon.runtime.logging import MissionContext  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 ROUTE = [((0, 0), (6, 0)), ((6, 0), (6, 5)), ((6, 5), (6, 13))]  # (row, col) A-D, D-E, E-F

@@ -25,10 +25,12 @@ from alpha_n_daemon.drivers.mfrc522 import Mfrc522Reader  # noqa: E402
 from alpha_n_daemon.rfid.config import RfidConfig  # noqa: E402
 from alpha_n_daemon.rfid.payload import encode_payload  # noqa: E402
 from alpha_n_daemon.runtime.bus import Bus  # noqa: E402
+from alpha_n_daemon.runtime.logging import (
+    MissionContext,  # noqa: E402
+    configure_logging,  # noqa: E402
+)
 from alpha_n_daemon.runtime.workers import ThreadWorker  # noqa: E402
 from alpha_n_daemon.tasks.rfid import RfidPoller  # noqa: E402
-from alpha_n_daemon.runtime.logging import configure_logging  # noqa: E402
-from alpha_n_daemon.runtime.logging import MissionContext  # noqa: E402
 from tests.fakes.mfrc522_emulator import MifareClassicCard, make_rig  # noqa: E402
 
 

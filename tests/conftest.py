@@ -1,4 +1,5 @@
-"""Suite-wide set-up: quiet logs (warnings and worse, on stderr) unless a test configures its own."""
+"""Suite-wide set-up: quiet logs (warnings and worse, on stderr) unless a test configures its
+own."""
 
 from __future__ import annotations
 
@@ -10,8 +11,7 @@ import pytest
 import structlog
 from structlog.testing import capture_logs
 
-from alpha_n_daemon.runtime.logging import configure_logging
-from alpha_n_daemon.runtime.logging import MissionContext
+from alpha_n_daemon.runtime.logging import MissionContext, configure_logging
 
 configure_logging("console", MissionContext(), "warning", stream=sys.stderr)
 

@@ -305,7 +305,8 @@ class FakeDevice:
 
 
 def _robot_cfg(**detector):
-    return config({"runtime": {"backend": "robot"}, "motors": {"driver": "serial", "serial": {"port": "/dev/ttyACM0"}},
+    return config({"runtime": {"backend": "robot"},
+                   "motors": {"driver": "serial", "serial": {"port": "/dev/ttyACM0"}},
                    "rfid": {"driver": "mfrc522"}, "imu": {"driver": "none"},
                    "camera": {"source": "/dev/video0"}, "detector": detector})
 

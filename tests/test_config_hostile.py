@@ -22,8 +22,14 @@ import pytest
 from pydantic import BaseModel
 
 from alpha_n_daemon.cli import main
-from alpha_n_daemon.config import (MAX_CONFIG_BYTES, AlphaNConfig, ConfigError, load_config,
-                                   parse_config, validate_config)
+from alpha_n_daemon.config import (
+    MAX_CONFIG_BYTES,
+    AlphaNConfig,
+    ConfigError,
+    load_config,
+    parse_config,
+    validate_config,
+)
 
 REPO = Path(__file__).resolve().parents[1]
 SHIPPED = (REPO / "config.toml").read_text()
@@ -499,7 +505,7 @@ def test_run_and_plan_refuse_the_same_without_a_report(tmp_path, capsys):
 
 @pytest.mark.parametrize(("content", "named"), [
     (b"\xff\xfe\x00garbage", "file: "),
-    ('extends = "loop.toml"\n'.encode(), "extends itself"),
+    (b'extends = "loop.toml"\n', "extends itself"),
     (b"[simulation]\nseed = -1\n[map]\ncell_size_m = inf\n", "map.cell_size_m"),
 ])
 def test_in_a_subprocess(tmp_path, content, named):

@@ -15,8 +15,8 @@ from alpha_n_daemon.detection.model import FasterRCNN, load_checkpoint
 from alpha_n_daemon.detection.synth import SyntheticDataset
 from alpha_n_daemon.detection.train import (
     EarlyStopping,
-    TrainOptions,
     Trainer,
+    TrainOptions,
     collate,
     mean_losses,
     prepare_sample,

@@ -25,16 +25,36 @@ from hypothesis import HealthCheck, assume, event, given, settings
 from hypothesis import strategies as st
 from pydantic import BaseModel
 
-from alpha_n_daemon.config import (AlphaNConfig, ConfigError, decode_config_bytes, load_config,
-                                   parse_config, validate_config)
-from alpha_n_daemon.drivers.serial_motor_protocol import (MAX_PAYLOAD, MSG_PING, MSG_SET_SPEED,
-                                                          MSG_STOP, MSG_TELEMETRY, SET_SPEED_LEN,
-                                                          SYNC, TELEMETRY_LEN, BadFrame, Frame,
-                                                          FrameParser, encode_frame)
+from alpha_n_daemon.config import (
+    AlphaNConfig,
+    ConfigError,
+    decode_config_bytes,
+    load_config,
+    parse_config,
+    validate_config,
+)
+from alpha_n_daemon.drivers.serial_motor_protocol import (
+    MAX_PAYLOAD,
+    MSG_PING,
+    MSG_SET_SPEED,
+    MSG_STOP,
+    MSG_TELEMETRY,
+    SET_SPEED_LEN,
+    SYNC,
+    TELEMETRY_LEN,
+    BadFrame,
+    Frame,
+    FrameParser,
+    encode_frame,
+)
 from alpha_n_daemon.map_config import MapConfig, check_map
 from alpha_n_daemon.planning import FloorMap, RoutePlanner
-from alpha_n_daemon.rfid.payload import (NotAlphaNTagError, TagPayload, decode_payload,
-                                         encode_payload)
+from alpha_n_daemon.rfid.payload import (
+    NotAlphaNTagError,
+    TagPayload,
+    decode_payload,
+    encode_payload,
+)
 
 REPO = Path(__file__).resolve().parents[1]
 SHIPPED_TEXT = (REPO / "config.toml").read_text()

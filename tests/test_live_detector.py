@@ -56,9 +56,10 @@ class FixedModel:
     """A detection model that returns given boxes (whatever the frame)."""
 
     def __init__(self, boxes, labels, scores=None):
+        if scores is None:
+            scores = [0.9] * len(labels)
         self.dets = FixedDetections(np.asarray(boxes, np.float32).reshape(-1, 4),
-                                    np.asarray(scores if scores is not None else [0.9] * len(labels),
-                                               np.float32),
+                                    np.asarray(scores, np.float32),
                                     np.asarray(labels, np.int64))
         self.calls = 0
 

@@ -14,8 +14,7 @@ from collections.abc import Callable
 
 import pytest
 
-from alpha_n_daemon.messages import (NodeObservation, ObstacleReport, PathState, Pose,
-                                     TagEvent)
+from alpha_n_daemon.messages import NodeObservation, ObstacleReport, PathState, Pose, TagEvent
 from alpha_n_daemon.mission.machine import MissionInputs, MissionMachine, MissionStep
 from alpha_n_daemon.navigation.kinematics import twist_from_wheel_rpm
 from alpha_n_daemon.planning import FloorMap

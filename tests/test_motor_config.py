@@ -47,8 +47,9 @@ def error_of(**kwargs: object) -> str:
 def test_defaults_are_a_valid_sim_config() -> None:
     cfg = MotorsConfig()
     assert cfg.driver == "sim"
-    assert (cfg.left.pwm_pin, cfg.left.in1_pin, cfg.left.in2_pin, cfg.left.encoder_a_pin) == (12, 5, 6, 17)
-    assert (cfg.right.pwm_pin, cfg.right.in1_pin, cfg.right.in2_pin, cfg.right.encoder_a_pin) == (13, 20, 21, 22)
+    left, right = cfg.left, cfg.right
+    assert (left.pwm_pin, left.in1_pin, left.in2_pin, left.encoder_a_pin) == (12, 5, 6, 17)
+    assert (right.pwm_pin, right.in1_pin, right.in2_pin, right.encoder_a_pin) == (13, 20, 21, 22)
     assert not cfg.left.quadrature and cfg.left.decoded_counts_per_rev == 40.0
     assert cfg.speed_loop.rate_hz == 50.0 and cfg.speed_loop.kff == 1.0
     # the defaults also pass the GPIO checks: 2 x 20 x 300 / 60 = 200 edges/s per wheel

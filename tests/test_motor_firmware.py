@@ -33,7 +33,8 @@ def harness(tmp_path_factory: pytest.TempPathFactory) -> Path:
         pytest.skip("g++ not available to build the firmware harness")
     binary = tmp_path_factory.mktemp("firmware") / "harness"
     subprocess.run(
-        [compiler, "-std=gnu++11", "-Wall", "-Wextra", "-Werror", f"-I{HARNESS}", "-o", str(binary), str(HARNESS / "harness.cpp")],
+        [compiler, "-std=gnu++11", "-Wall", "-Wextra", "-Werror", f"-I{HARNESS}",
+         "-o", str(binary), str(HARNESS / "harness.cpp")],
         check=True,
         capture_output=True,
         timeout=120,
@@ -42,7 +43,9 @@ def harness(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 def run(binary: Path, host_bytes: bytes) -> tuple[list[Telemetry], FrameParser]:
-    out = subprocess.run([str(binary)], input=host_bytes, capture_output=True, check=True, timeout=30)
+    out = subprocess.run(
+        [str(binary)], input=host_bytes, capture_output=True, check=True, timeout=30
+    )
     parser = FrameParser()
     items = parser.feed(bytes.fromhex(out.stdout.decode().strip()))
     return [Telemetry.decode(i.payload) for i in items if isinstance(i, Frame)], parser

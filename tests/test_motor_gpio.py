@@ -89,7 +89,9 @@ def test_reversal_never_shorts_the_bridge_into_brake(gpio: FakeGPIO) -> None:
 
 
 def test_inverted_wheel_flips_drive_and_counts(gpio: FakeGPIO) -> None:
-    cfg = MotorsConfig(driver="gpio", left={"inverted": True, "encoder_b_pin": 27}, right={"encoder_b_pin": 23})
+    cfg = MotorsConfig(
+        driver="gpio", left={"inverted": True, "encoder_b_pin": 27}, right={"encoder_b_pin": 23}
+    )
     driver, rig = make(gpio, cfg)
     driver.set_outputs(0.6, 0.6)
     assert (gpio.level(cfg.left.in1_pin), gpio.level(cfg.left.in2_pin)) == (0, 1)

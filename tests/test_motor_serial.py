@@ -273,7 +273,9 @@ def test_dead_link_raises_and_board_stops_itself(
     driver.read_encoders()
 
 
-def test_silent_host_trips_board_watchdog(board: SimulatedMotorBoard, driver: SerialMotorDriver) -> None:
+def test_silent_host_trips_board_watchdog(
+    board: SimulatedMotorBoard, driver: SerialMotorDriver
+) -> None:
     driver.set_outputs(0.5, 0.5)
     t_last = time.monotonic()
     assert wait_until(lambda: board.duty(0) == 0.5)
@@ -304,14 +306,18 @@ def test_garbage_and_bad_checksums_are_survived_and_counted(
     assert after.consecutive_bad == 0
 
 
-def test_too_many_bad_frames_is_a_dead_link(board: SimulatedMotorBoard, driver: SerialMotorDriver) -> None:
+def test_too_many_bad_frames_is_a_dead_link(
+    board: SimulatedMotorBoard, driver: SerialMotorDriver
+) -> None:
     board.corrupt_telemetry(1000)
     assert wait_until(lambda: driver.stats.consecutive_bad >= driver.max_bad_frames, timeout=0.5)
     with pytest.raises(MotorLinkError, match="corrupt frames in a row"):
         driver.read_encoders()
 
 
-def test_dropped_bytes_lose_frames_not_the_link(board: SimulatedMotorBoard, driver: SerialMotorDriver) -> None:
+def test_dropped_bytes_lose_frames_not_the_link(
+    board: SimulatedMotorBoard, driver: SerialMotorDriver
+) -> None:
     board.drop_tx_bytes(0.01)  # about one telemetry frame in four loses a byte
     for _ in range(25):
         driver.set_outputs(0.3, 0.3)
@@ -322,7 +328,9 @@ def test_dropped_bytes_lose_frames_not_the_link(board: SimulatedMotorBoard, driv
     assert stats.bad_crc + stats.bad_length + stats.bad_size > 0
 
 
-def test_board_restart_keeps_counts_continuous(board: SimulatedMotorBoard, driver: SerialMotorDriver) -> None:
+def test_board_restart_keeps_counts_continuous(
+    board: SimulatedMotorBoard, driver: SerialMotorDriver
+) -> None:
     for _ in range(10):
         driver.set_outputs(0.6, 0.6)
         time.sleep(0.02)

@@ -21,7 +21,9 @@ def random_grid_map(rng: np.random.Generator, side: int):
             for dr, dc in ((0, 1), (1, 0)):
                 if r + dr < side and c + dc < side and rng.random() < 0.75:
                     a, b = f"n{r}_{c}", f"n{r + dr}_{c + dc}"
-                    weight = float(np.round(rng.uniform(0.5, 9.0), 3)) if rng.random() < 0.5 else None
+                    weight = (
+                        float(np.round(rng.uniform(0.5, 9.0), 3)) if rng.random() < 0.5 else None
+                    )
                     if rng.random() < 0.2:
                         a, b = b, a
                     edges.append((a, b, weight, rng.random() > 0.25))

@@ -91,7 +91,8 @@ def run_loop_bench(cfg: AlphaNConfig, seconds: float) -> LoopBenchResult:
     torch.set_num_threads(1)  # one core for inference, one for everything else
     baseline = _os_baseline(1.0 / cfg.motors.speed_loop.rate_hz, seconds)
     idle = asyncio.run(_run_phase(cfg, seconds))
-    stop, times = threading.Event(), []
+    stop = threading.Event()
+    times: list[float] = []
     worker = threading.Thread(target=_busy_detector, args=(stop, times), daemon=True)
     worker.start()
     try:

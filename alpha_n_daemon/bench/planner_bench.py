@@ -34,7 +34,9 @@ class PlannerBenchResult:
         return self.ours_s / self.scipy_s
 
 
-def grid_graph(nodes: int, missing: float, rng: np.random.Generator) -> tuple[int, np.ndarray, np.ndarray, np.ndarray]:
+def grid_graph(
+    nodes: int, missing: float, rng: np.random.Generator
+) -> tuple[int, np.ndarray, np.ndarray, np.ndarray]:
     """(n, tails, heads, weights) of a random grid floor, both directions of each corridor."""
     side = int(math.isqrt(nodes))
     idx = np.arange(side * side).reshape(side, side)
@@ -73,7 +75,10 @@ def run_planner_bench(nodes: int = 100_000, missing: float = 0.1, sources: int =
         D, _ = dijkstra_csr(indptr, indices, arcs, unblocked, int(s), NO_TARGET)
         ours.append(time.perf_counter() - t0)
         t0 = time.perf_counter()
-        D_ref = scipy_dijkstra(graph, directed=True, indices=int(s), return_predecessors=True)[0]
+        # scipy-stubs type `indices` as an array only; scipy takes (and documents) an int
+        D_ref = scipy_dijkstra(  # type: ignore[call-overload]
+            graph, directed=True, indices=int(s), return_predecessors=True
+        )[0]
         theirs.append(time.perf_counter() - t0)
         same_reach = np.array_equal(np.isinf(D), np.isinf(D_ref))
         finite = np.isfinite(D)

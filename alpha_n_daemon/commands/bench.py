@@ -29,8 +29,9 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def _planner(args: argparse.Namespace) -> int:
     try:
-        from alpha_n_daemon.bench.planner_bench import format_result, run_planner_bench
         import scipy  # noqa: F401
+
+        from alpha_n_daemon.bench.planner_bench import format_result, run_planner_bench
     except ImportError:
         raise CommandError("the planner benchmark needs scipy: pip install -e '.[dev]'") from None
     result = run_planner_bench(args.nodes, args.missing, args.sources, args.seed)

@@ -61,8 +61,7 @@ def _robot_backend_problems(cfg: AlphaNConfig) -> Iterator[ConfigProblem]:
     """build_robot_devices's own checks, run up to (not including) building a driver."""
     if cfg.runtime.backend != "robot":
         return
-    from alpha_n_daemon.runtime.devices import (DeviceSetupError, RobotFactories,
-                                                build_robot_devices)
+    from alpha_n_daemon.runtime.devices import DeviceSetupError, RobotFactories, build_robot_devices
 
     stop = _stop_before_building
     try:

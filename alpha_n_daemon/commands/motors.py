@@ -45,15 +45,15 @@ def run_spin(args: argparse.Namespace) -> int:
             samples = runner.run(_spin(cfg, args.rpm, args.seconds, simulated))
     except (DriverError, DeviceSetupError) as exc:
         raise CommandError(f"motors: {exc}", code=1) from None
-    report = {side: spin_figures(samples["t"], samples[side], args.rpm).as_dict()
-              for side in ("left", "right")}
-    report["driver"] = cfg.motors.driver
+    figures = {side: spin_figures(samples["t"], samples[side], args.rpm).as_dict()
+               for side in ("left", "right")}
+    report: dict[str, object] = {**figures, "driver": cfg.motors.driver}
     if args.json:
         print(json.dumps(report))
         return 0
     print(f"spin at {args.rpm:g} RPM for {args.seconds:g} s on the {cfg.motors.driver} driver")
     for side in ("left", "right"):
-        f = report[side]
+        f = figures[side]
         settle = "never" if f["settle_time_s"] is None else f"{f['settle_time_s']:.2f} s"
         print(f"  {side:5}  settle {settle:>8}  last 1 s: mean error {f['mean_error_rpm']:+.2f} "
               f"RPM, max {f['max_error_rpm']:.2f} RPM  final {f['final_rpm']:.1f} RPM")

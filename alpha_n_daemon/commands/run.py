@@ -8,10 +8,9 @@ import asyncio
 from alpha_n_daemon.commands import CommandError, add_config_argument, load_config_or_exit
 from alpha_n_daemon.mission_report import ReportPathError, check_report_path
 from alpha_n_daemon.runtime.devices import DeviceSetupError
-from alpha_n_daemon.runtime.logging import configure_logging
+from alpha_n_daemon.runtime.logging import MissionContext, configure_logging
 from alpha_n_daemon.runtime.supervisor import Daemon, StopSignals
 from alpha_n_daemon.runtime.virtual_time import VirtualTimeLoop
-from alpha_n_daemon.runtime.logging import MissionContext
 
 
 def register(sub: argparse._SubParsersAction) -> None:

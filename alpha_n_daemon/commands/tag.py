@@ -260,8 +260,11 @@ class ExpectedTag:
 
 def expected_tags(floor: FloorMap) -> list[ExpectedTag]:
     """Every tag of the map: the tagged nodes in map order, then the corridor tags."""
-    tags = [ExpectedTag(n.id, "node", *map(_metres, floor.tag_position_m(n.id)))
-            for n in floor.nodes if n.tagged]
+    tags: list[ExpectedTag] = []
+    for n in floor.nodes:
+        if n.tagged:
+            x, y = floor.tag_position_m(n.id)
+            tags.append(ExpectedTag(n.id, "node", _metres(x), _metres(y)))
     for t in floor.corridor_tags:
         xa, ya = floor.position_m(t.a)
         x, y = floor.tag_position_m(t.id)

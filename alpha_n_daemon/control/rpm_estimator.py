@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from typing import TypeGuard
 
 
 class RpmEstimator:
@@ -90,12 +91,12 @@ class RpmEstimator:
         if abs(delta) >= self.min_window_counts:
             self._rpm = window_rpm
         elif self._edge_usable(edge_interval_s):
-            self._rpm = self._interval_rpm(t, float(edge_interval_s))  # type: ignore[arg-type]
+            self._rpm = self._interval_rpm(t, float(edge_interval_s))
         else:
             self._rpm = window_rpm
         return self._rpm
 
-    def _edge_usable(self, edge_interval_s: float | None) -> bool:
+    def _edge_usable(self, edge_interval_s: float | None) -> TypeGuard[float]:
         return (
             edge_interval_s is not None
             and math.isfinite(edge_interval_s)

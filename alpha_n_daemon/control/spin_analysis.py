@@ -42,7 +42,9 @@ def spin_figures(times: Sequence[float], rpms: Sequence[float], target_rpm: floa
 SMOOTHING_S = 0.2
 
 
-def _moving_average(times: Sequence[float], values: Sequence[float], window_s: float) -> list[float]:
+def _moving_average(
+    times: Sequence[float], values: Sequence[float], window_s: float
+) -> list[float]:
     out, start, total = [], 0, 0.0
     for i, (t, v) in enumerate(zip(times, values)):
         total += v

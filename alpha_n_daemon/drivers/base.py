@@ -116,7 +116,7 @@ class RfidReader(ABC):
         subclasses for collisions, CRC errors, timeouts and NAKs; DeviceMissingError when
         the reader itself does not answer."""
 
-    def close(self) -> None:
+    def close(self) -> None:  # noqa: B027 (optional hook: a reader with nothing to release)
         """Release the bus; antenna off where the device has one."""
 
 
@@ -144,5 +144,5 @@ class Camera(ABC):
         """Block until the next image (HxWx3 uint8 BGR). Raises DriverError when the camera
         fails or stops delivering frames."""
 
-    def close(self) -> None:
+    def close(self) -> None:  # noqa: B027 (optional hook: a camera with nothing to release)
         """Release the device."""

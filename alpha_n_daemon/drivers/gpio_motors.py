@@ -55,7 +55,7 @@ log = structlog.get_logger(__name__)
 def import_rpi_gpio() -> Any:
     """The RPi.GPIO module (or the rpi-lgpio shim that installs under the same name)."""
     try:
-        import RPi.GPIO as gpio  # type: ignore[import-not-found]  # noqa: N813
+        import RPi.GPIO as gpio  # noqa: N813
     except ImportError as exc:
         raise DeviceMissingError(
             "motors: driver = \"gpio\" needs the RPi.GPIO module, which is not installed "

@@ -15,5 +15,5 @@ class Gyro(ABC):
     def read_rate_z(self) -> float:
         """The yaw rate now, rad/s (CCW positive). Raises DriverError if the chip fails."""
 
-    def close(self) -> None:
+    def close(self) -> None:  # noqa: B027 (optional hook: the default does nothing)
         """Release the bus; the default does nothing."""

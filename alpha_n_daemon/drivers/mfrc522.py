@@ -656,7 +656,7 @@ class Mfrc522Reader(RfidReader):
             values = self._read_many(regs)
             irq = values[0]
             if irq & 0x80:  # bit 7 (Set1) always reads 0: 1 means MISO is stuck high
-                raise self._missing("ComIrqReg read 0x%02x" % irq)
+                raise self._missing(f"ComIrqReg read 0x{irq:02x}")
             if irq & done_mask:
                 return tuple(values)
             if irq & _TIMER_IRQ:

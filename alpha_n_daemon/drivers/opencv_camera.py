@@ -92,6 +92,8 @@ class SourceKind:
 def classify_source(source: int | str, capture_api: str = "auto") -> SourceKind:
     """Decide what `source` is: a device index (int or all digits), a device path
     (/dev/...), a GStreamer pipeline (contains '!') or else a video file."""
+    kind: str
+    target: int | str
     if isinstance(source, int) or (isinstance(source, str) and source.strip().isdigit()):
         kind, target = "index", int(source)
     elif source.startswith("/dev/"):

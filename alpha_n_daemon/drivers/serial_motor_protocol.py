@@ -39,7 +39,9 @@ SET_SPEED_FORMAT = "<hh"
 SET_SPEED_LEN = struct.calcsize(SET_SPEED_FORMAT)
 PERMILLE = 1000
 
-_PAYLOAD_LEN = {MSG_SET_SPEED: SET_SPEED_LEN, MSG_STOP: 0, MSG_PING: 0, MSG_TELEMETRY: TELEMETRY_LEN}
+_PAYLOAD_LEN = {
+    MSG_SET_SPEED: SET_SPEED_LEN, MSG_STOP: 0, MSG_PING: 0, MSG_TELEMETRY: TELEMETRY_LEN,
+}
 
 
 def _crc_table() -> tuple[int, ...]:
@@ -78,7 +80,8 @@ def duty_to_permille(duty: float) -> int:
 def encode_set_speed(left: float, right: float) -> bytes:
     """SET_SPEED for signed duties in [-1, 1]."""
     return encode_frame(
-        MSG_SET_SPEED, struct.pack(SET_SPEED_FORMAT, duty_to_permille(left), duty_to_permille(right))
+        MSG_SET_SPEED,
+        struct.pack(SET_SPEED_FORMAT, duty_to_permille(left), duty_to_permille(right)),
     )
 
 
@@ -139,7 +142,8 @@ class Frame:
 
 @dataclass(frozen=True, slots=True)
 class BadFrame:
-    """A rejected frame: reason is "crc", "length" (impossible len) or "size" (wrong len for its type)."""
+    """A rejected frame: reason is "crc", "length" (impossible len) or "size" (wrong len for
+    its type)."""
 
     reason: str
     msg_type: int

@@ -25,9 +25,10 @@ every few ms, threads get scheduled late), so the receive time is a poor timesta
 counts: over a 0.1 s RPM window, 20 ms of jitter is a 20 % error. Each telemetry therefore
 carries the board's own microsecond clock, and `BoardClock` maps it onto the host's
 monotonic clock; `sampled_at` after `read_encoders()` is when those counts were taken and
-`sample_age_s` how old they were on return (for a caller on another clock). `inverted` wheels are handled here,
-the board knows nothing of them. When the board restarts (FLAG_BOOT reappears, its counts
-start again at 0) the driver keeps its counts continuous and counts the restart.
+`sample_age_s` how old they were on return (for a caller on another clock). `inverted` wheels
+are handled here, the board knows nothing of them. When the board restarts (FLAG_BOOT
+reappears, its counts start again at 0) the driver keeps its counts continuous and counts the
+restart.
 """
 
 from __future__ import annotations
@@ -85,7 +86,8 @@ class BoardClock:
         """Forget the mapping (the board restarted: its clock began again at 0)."""
         self._last_us: int | None = None
         self._board_s = 0.0  # unwrapped board time of the last sample, s
-        self._candidates: deque[tuple[float, float]] = deque()  # (receive time, offset), offsets ascending
+        # (receive time, offset), offsets ascending
+        self._candidates: deque[tuple[float, float]] = deque()
         self._last_mapped = float("-inf")
 
     def update(self, board_time_us: int, received_at: float) -> float:
@@ -188,11 +190,15 @@ class SerialMotorDriver(MotorDriver):
         self._closing = threading.Event()
         self._closed = False
         self.write_timeouts = 0  # SET_SPEED writes pyserial reported as timed out
-        self._reader = threading.Thread(target=self._read_loop, name=f"motor-link {self.name}", daemon=True)
+        self._reader = threading.Thread(
+            target=self._read_loop, name=f"motor-link {self.name}", daemon=True
+        )
         self._reader.start()
 
     @classmethod
-    def from_config(cls, cfg: MotorsConfig, serial_port: SerialPort | None = None) -> SerialMotorDriver:
+    def from_config(
+        cls, cfg: MotorsConfig, serial_port: SerialPort | None = None
+    ) -> SerialMotorDriver:
         """The driver for `[motors]`. Opens `motors.serial.port` with pyserial unless a port
         object is given, then waits up to connect_timeout_s for the first telemetry (an
         Arduino resets when its port opens and needs a moment to boot)."""
@@ -331,7 +337,9 @@ class SerialMotorDriver(MotorDriver):
             log.warning("motor_board_write_timeout", port=self.name, error=str(exc),
                         count=self.write_timeouts)
         except Exception as exc:  # noqa: BLE001 (SerialException, OSError)
-            raise MotorLinkError(f"motor board on {self.name}: sending SET_SPEED failed: {exc}") from exc
+            raise MotorLinkError(
+                f"motor board on {self.name}: sending SET_SPEED failed: {exc}"
+            ) from exc
 
     def ping(self) -> None:
         """Send PING (refreshes the board's watchdog without changing its outputs)."""
@@ -351,7 +359,9 @@ class SerialMotorDriver(MotorDriver):
         if self._closed:
             raise DriverError(f"motor board on {self.name}: read_encoders() after close()")
         if port_error is not None:
-            raise MotorLinkError(f"motor board on {self.name}: the serial port failed ({port_error})")
+            raise MotorLinkError(
+                f"motor board on {self.name}: the serial port failed ({port_error})"
+            )
         if bad >= self.max_bad_frames:
             raise MotorLinkError(
                 f"motor board on {self.name}: {bad} corrupt frames in a row (max_bad_frames = "

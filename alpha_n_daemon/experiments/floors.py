@@ -381,12 +381,13 @@ def oneway_floor(seed: int, missions: int = 8) -> Floor:
     corners = [(0, 0), (0, width_c), (height_c, width_c), (height_c, 0)]  # clockwise NW NE SE SW
     ring: list[tuple[int, int]] = []
     for k in range(4):
-        a, b = corners[k], corners[(k + 1) % 4]
-        ring.append(a)
-        span = abs(b[0] - a[0]) + abs(b[1] - a[1])
+        ca, cb = corners[k], corners[(k + 1) % 4]
+        ring.append(ca)
+        span = abs(cb[0] - ca[0]) + abs(cb[1] - ca[1])
         stops = sorted(int(x) for x in _spaced(rng, span, sep_c, int(rng.integers(0, 3))))
         for s in stops:
-            ring.append((a[0] + (b[0] - a[0]) * s // span, a[1] + (b[1] - a[1]) * s // span))
+            ring.append((ca[0] + (cb[0] - ca[0]) * s // span,
+                         ca[1] + (cb[1] - ca[1]) * s // span))
     ids = [f"L{i}" for i in range(len(ring))]
     for node_id, rc in zip(ids, ring):
         layout.add_node(node_id, *rc, kind="junction")

@@ -37,7 +37,7 @@ def plan(families: list[str], seeds: int, floor_seed: int = REPORT_FLOOR_SEED,
          settings: list[str] | None = None, tags: list[str] | None = None) -> list[dict[str, Any]]:
     settings = list(SETTINGS) if settings is None else settings
     tags = list(TAGS) if tags is None else tags
-    specs = []
+    specs: list[dict[str, Any]] = []
     for family in families:
         if family not in floors.FAMILIES:
             known = ", ".join(floors.FAMILIES)

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import textwrap
 from pathlib import Path
-from typing import Any
+from typing import Any, TypedDict
 
 from alpha_n_daemon.experiments import common, floors
 
@@ -40,8 +40,19 @@ DESIGN = {
     "corridor_width_m": list(floors.CORRIDOR_WIDTH_M), "mission_timeout_s": MISSION_TIMEOUT_S,
     "systematic_errors": "uniform in [-d, +d] per trial, d = the base config's value",
 }
-PAPER = {"best_success": 0.853, "at": "3-4 grids on a 40 m path",
-         "best_grids": [3, 4], "source": "Alpha-N paper, Fig. 7 (500 trials)"}
+
+
+class PaperFigure(TypedDict):
+    """The paper's result that the report and the plot set beside the simulation's."""
+
+    best_success: float
+    at: str
+    best_grids: list[int]
+    source: str
+
+
+PAPER: PaperFigure = {"best_success": 0.853, "at": "3-4 grids on a 40 m path",
+                      "best_grids": [3, 4], "source": "Alpha-N paper, Fig. 7 (500 trials)"}
 BUCKETS = [("grids", float(g)) for g in GRID_BUCKETS]
 
 

@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import textwrap
 from pathlib import Path
-from typing import Any
+from typing import Any, TypedDict
 
 from alpha_n_daemon.experiments import common, floors
 
@@ -44,8 +44,18 @@ DESIGN = {
     "mission_timeout_s": MISSION_TIMEOUT_S,
     "systematic_errors": "uniform in [-d, +d] per trial, d = the base config's value",
 }
-PAPER = {"best_success": 0.923, "at": "20-30 tags on a 60 m path",
-         "source": "Alpha-N paper, Fig. 6 (500 trials)"}
+
+
+class PaperFigure(TypedDict):
+    """The paper's result that the report and the plot set beside the simulation's."""
+
+    best_success: float
+    at: str
+    source: str
+
+
+PAPER: PaperFigure = {"best_success": 0.923, "at": "20-30 tags on a 60 m path",
+                      "source": "Alpha-N paper, Fig. 6 (500 trials)"}
 BUCKETS = [("tags", float(t)) for t in TAG_BUCKETS] + [("angle", a) for a in ANGLE_BUCKETS]
 
 

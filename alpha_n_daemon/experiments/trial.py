@@ -16,6 +16,7 @@ from collections.abc import Iterator
 from typing import Any
 
 import structlog
+from structlog.typing import EventDict
 
 from alpha_n_daemon import exit_codes
 from alpha_n_daemon.config import AlphaNConfig, validate_config
@@ -31,7 +32,7 @@ def silence_logging(errors: list[dict[str, Any]] | None = None) -> None:
     """Send every structlog line nowhere: levels below `error` are filtered out, and the
     `error` and `critical` events are appended to `errors` (when given), never printed."""
 
-    def keep(_logger: Any, _name: str, event: dict[str, Any]) -> dict[str, Any]:
+    def keep(_logger: Any, _name: str, event: EventDict) -> EventDict:
         if errors is not None:
             errors.append(dict(event))
         raise structlog.DropEvent

@@ -112,7 +112,8 @@ DEFAULT_RIGHT: dict[str, Any] = {"pwm_pin": 13, "in1_pin": 20, "in2_pin": 21, "e
 
 
 class SerialLinkConfig(StrictModel):
-    """`[motors.serial]`: the link to a microcontroller motor board (docs/serial-motor-protocol.md)."""
+    """`[motors.serial]`: the link to a microcontroller motor board
+    (docs/serial-motor-protocol.md)."""
 
     port: str | None = Field(
         default=None, description="serial device of the board, e.g. /dev/ttyACM0 (required)"
@@ -287,7 +288,8 @@ class MotorsConfig(StrictModel):
             raise ValueError(
                 f"motors: at max_rpm = {self.max_rpm:g} the encoders would produce "
                 f"{total:.0f} edges/s (left {left:.0f} + right {right:.0f}; each wheel "
-                "counts_per_rev x edges per pulse (2 single-channel, 4 quadrature) x max_rpm / 60), "
+                "counts_per_rev x edges per pulse (2 single-channel, 4 quadrature) "
+                "x max_rpm / 60), "
                 f"over edge_rate_limit_hz = {self.edge_rate_limit_hz:g}: RPi.GPIO runs every edge "
                 "callback on one thread and drops or delays edges past that. Lower "
                 'counts_per_rev or max_rpm, or use driver = "serial" (a microcontroller '

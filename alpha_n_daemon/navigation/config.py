@@ -265,7 +265,9 @@ class AvoidanceConfig(StrictModel):
     side_switch_after_s: float = Field(
         default=1.5,
         gt=0.0, le=600.0,
-        description="switch the committed side only after it has had no admissible rollout this long",
+        description=(
+            "switch the committed side only after it has had no admissible rollout this long"
+        ),
     )
     blocked_stop_distance_m: float = Field(
         default=0.4,

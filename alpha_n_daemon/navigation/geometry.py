@@ -253,9 +253,15 @@ class FreeSpace:
 
 
 class _CorridorArc(Protocol):
-    from_id: str
-    to_id: str
-    width_m: float
+    # read-only: planning.floor_map.Corridor is a frozen dataclass
+    @property
+    def from_id(self) -> str: ...
+
+    @property
+    def to_id(self) -> str: ...
+
+    @property
+    def width_m(self) -> float: ...
 
 
 class FloorMapLike(Protocol):
@@ -281,12 +287,12 @@ def _as_spec(c: CorridorLike, default_width_m: float) -> CorridorSpec:
     if isinstance(c, CorridorSpec):
         return c
     if len(c) == 2:
-        a, b = c  # type: ignore[misc]
+        a, b = c
         return CorridorSpec(
             (float(a[0]), float(a[1])), (float(b[0]), float(b[1])), default_width_m
         )
     if len(c) == 3:
-        a, b, w = c  # type: ignore[misc]
+        a, b, w = c
         return CorridorSpec(
             (float(a[0]), float(a[1])), (float(b[0]), float(b[1])), float(w)
         )

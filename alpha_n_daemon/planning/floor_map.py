@@ -82,7 +82,7 @@ class FloorMap:
         self._arc_index = {(a.from_id, a.to_id): i for i, a in enumerate(self.arcs)}
 
     @classmethod
-    def from_config(cls, cfg: MapConfig) -> "FloorMap":
+    def from_config(cls, cfg: MapConfig) -> FloorMap:
         """Build from a validated map section (config.check_map has passed)."""
         nodes = [MapNode(n.id, i, n.row, n.col, n.kind, n.tag) for i, n in enumerate(cfg.nodes)]
         by_id = {n.id: n for n in nodes}

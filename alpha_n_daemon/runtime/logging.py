@@ -10,7 +10,7 @@ import asyncio
 import logging
 import sys
 from dataclasses import dataclass
-from typing import Any, Literal, TextIO
+from typing import Any, Literal, TextIO, cast
 
 import structlog
 
@@ -59,14 +59,17 @@ def configure_logging(fmt: LogFormat | None, context: MissionContext, level: str
                       stream: TextIO | None = None) -> None:
     """`stream` defaults to the process's stdout; sys.stdout / sys.stderr are followed
     through later swaps."""
+    out: TextIO | _CurrentStream
     if stream is None or stream is sys.stdout:
-        stream = _CurrentStream("stdout")
+        out = _CurrentStream("stdout")
     elif stream is sys.stderr:
-        stream = _CurrentStream("stderr")
+        out = _CurrentStream("stderr")
+    else:
+        out = stream
     if fmt is None:
-        fmt = "console" if stream.isatty() else "json"
+        fmt = "console" if out.isatty() else "json"
     renderer = (structlog.processors.JSONRenderer() if fmt == "json"
-                else structlog.dev.ConsoleRenderer(colors=stream.isatty()))
+                else structlog.dev.ConsoleRenderer(colors=out.isatty()))
     structlog.configure(
         processors=[
             structlog.contextvars.merge_contextvars,
@@ -77,6 +80,7 @@ def configure_logging(fmt: LogFormat | None, context: MissionContext, level: str
             renderer,
         ],
         wrapper_class=structlog.make_filtering_bound_logger(logging.getLevelName(level.upper())),
-        logger_factory=structlog.PrintLoggerFactory(stream),
+        # PrintLogger only print()s to its file (write + flush), which _CurrentStream has
+        logger_factory=structlog.PrintLoggerFactory(cast(TextIO, out)),
         cache_logger_on_first_use=False,
     )

@@ -33,7 +33,7 @@ import time
 class _JumpingSelector(selectors.BaseSelector):
     """Wraps the loop's real selector; turns waiting into clock jumps."""
 
-    def __init__(self, real: selectors.BaseSelector, loop: "VirtualTimeLoop"):
+    def __init__(self, real: selectors.BaseSelector, loop: VirtualTimeLoop):
         self._real = real
         self._loop = loop
 
@@ -84,10 +84,11 @@ class VirtualTimeLoop(asyncio.SelectorEventLoop):
     virtual_time = True  # timers fire exactly when due (see runtime.timing.timer_lead_s)
 
     def __init__(self, start: float = 0.0):
-        super().__init__(selectors.DefaultSelector())
+        real = selectors.DefaultSelector()
+        super().__init__(real)
         self._virtual_now = start
         self.paced = False  # waits are slept for real (see pace_real_time)
-        self._selector = _JumpingSelector(self._selector, self)
+        self._selector: selectors.BaseSelector = _JumpingSelector(real, self)
 
     def pace_real_time(self) -> None:
         """From now on sleep each wait for real instead of jumping (an idle daemon)."""

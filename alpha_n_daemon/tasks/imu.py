@@ -49,7 +49,8 @@ class GyroIntegrator:
                 if loop.time() - last_ok > MAX_SILENT_S:
                     log.error("gyro_lost", error=str(exc), errors=self.errors,
                               detail="carrying on with the wheels' heading")
-                    return await asyncio.Event().wait()  # stay up: the task is not a fault
+                    await asyncio.Event().wait()  # stay up: the task is not a fault
+                    return
                 last = None  # a gap: do not integrate across it
                 continue
             now = loop.time()

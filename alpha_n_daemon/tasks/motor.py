@@ -89,19 +89,18 @@ class SpeedLoop:
                for est, c, iv in zip(self.estimators, counts, intervals)]
 
         cmd = self.bus.wheel_commands.value
-        fresh = cmd is not None and now - cmd.issued_at <= self.cfg.speed_loop.command_timeout_s
-        if not fresh:
+        if cmd is not None and now - cmd.issued_at <= self.cfg.speed_loop.command_timeout_s:
+            self._commanded = True
+            targets = (cmd.left_rpm, cmd.right_rpm)
+            duties = [c.update(t, r, self.period_s)
+                      for c, t, r in zip(self.controllers, targets, rpm)]
+        else:  # no fresh command
             if self._commanded:
                 log.warning("command_timeout", detail="no fresh wheel command: motors off")
             self._commanded = False
             for c, r in zip(self.controllers, rpm):
                 c.reset(r)  # a coasting wheel: ramp on from its speed, not from 0
             duties = [0.0, 0.0]
-        else:
-            self._commanded = True
-            targets = (cmd.left_rpm, cmd.right_rpm)
-            duties = [c.update(t, r, self.period_s)
-                      for c, t, r in zip(self.controllers, targets, rpm)]
         for side, detector, duty, count in zip(("left", "right"), self.stall, duties, counts):
             if detector.update(duty, count, now):
                 self.driver.stop()

@@ -129,12 +129,18 @@ class FakeGPIO(types.ModuleType):
         if direction == self.OUT and pull_up_down != self.PUD_OFF:
             raise ValueError("pull_up_down parameter is not valid for outputs")
         if pull_up_down not in (self.PUD_OFF, self.PUD_DOWN, self.PUD_UP):
-            raise ValueError("Invalid value for pull_up_down - should be either PUD_OFF, PUD_UP or PUD_DOWN")
+            raise ValueError(
+                "Invalid value for pull_up_down - should be either PUD_OFF, PUD_UP or PUD_DOWN"
+            )
         with self._lock:
             for ch in self._channels(channel):
                 self._check_channel(ch)
                 if ch in self._direction and self._warnings:
-                    warnings.warn("This channel is already in use, continuing anyway.", RuntimeWarning, stacklevel=2)
+                    warnings.warn(
+                        "This channel is already in use, continuing anyway.",
+                        RuntimeWarning,
+                        stacklevel=2,
+                    )
                 self.calls.append(("setup", (ch, direction, pull_up_down, initial)))
                 self._direction[ch] = direction
                 self._pull[ch] = pull_up_down
@@ -148,7 +154,10 @@ class FakeGPIO(types.ModuleType):
 
     def output(self, channel: int | Iterable[int], value: int | Iterable[int]) -> None:
         channels = self._channels(channel)
-        values = self._channels(value) if isinstance(value, (list, tuple)) else [value] * len(channels)
+        if isinstance(value, (list, tuple)):
+            values = self._channels(value)
+        else:
+            values = [value] * len(channels)
         if len(values) != len(channels):
             raise RuntimeError("Number of channels != number of values")
         self._changing()
@@ -193,7 +202,9 @@ class FakeGPIO(types.ModuleType):
             if bouncetime is not None and bouncetime <= 0:
                 raise ValueError("Bouncetime must be greater than 0")
             if channel in self._edge:
-                raise RuntimeError("Conflicting edge detection already enabled for this GPIO channel")
+                raise RuntimeError(
+                    "Conflicting edge detection already enabled for this GPIO channel"
+                )
             self.calls.append(("add_event_detect", (channel, edge, bouncetime)))
             self._edge[channel] = edge
             self._event_flag[channel] = False
@@ -419,7 +430,9 @@ class MotorRig:
     def from_config(cls, gpio: FakeGPIO, cfg: Any, **kwargs: Any) -> MotorRig:
         """Wheels wired as a MotorsConfig says (left, right)."""
         wheels = [
-            RigWheel(w.pwm_pin, w.in1_pin, w.in2_pin, w.encoder_a_pin, w.encoder_b_pin, w.counts_per_rev)
+            RigWheel(
+                w.pwm_pin, w.in1_pin, w.in2_pin, w.encoder_a_pin, w.encoder_b_pin, w.counts_per_rev
+            )
             for w in (cfg.left, cfg.right)
         ]
         return cls(gpio, wheels, **kwargs)
@@ -453,7 +466,11 @@ class MotorRig:
         """What the H-bridge applies now: (mode, signed duty)."""
         in1 = self.gpio.level(wheel.in1_pin)
         in2 = self.gpio.level(wheel.in2_pin)
-        duty = self.gpio.effective_duty(wheel.pwm_pin) if self.gpio.direction(wheel.pwm_pin) == FakeGPIO.OUT else 0.0
+        duty = (
+            self.gpio.effective_duty(wheel.pwm_pin)
+            if self.gpio.direction(wheel.pwm_pin) == FakeGPIO.OUT
+            else 0.0
+        )
         if in1 == 1 and in2 == 0:
             return "drive", duty
         if in1 == 0 and in2 == 1:

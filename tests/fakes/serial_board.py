@@ -85,7 +85,9 @@ class SimulatedMotorBoard:
         link_timeout_s: float = 0.25,
         seed: int = 0,
     ) -> None:
-        self.wheels = [BoardWheel(counts_per_rev, quadrature, params or DcMotorParams()) for _ in range(2)]
+        self.wheels = [
+            BoardWheel(counts_per_rev, quadrature, params or DcMotorParams()) for _ in range(2)
+        ]
         self.telemetry_period_s = 1.0 / telemetry_hz
         self.link_timeout_s = link_timeout_s
         self._rng = random.Random(seed)

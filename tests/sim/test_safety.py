@@ -16,9 +16,9 @@ from alpha_n_daemon import exit_codes
 from alpha_n_daemon.drivers.base import DriverError, RfidReader
 from alpha_n_daemon.driving.avoidance import ObstacleAvoider
 from alpha_n_daemon.messages import ObstacleReport, PathState, Pose, WheelCommand
+from alpha_n_daemon.planning import FloorMap
 from alpha_n_daemon.runtime.bus import Bus
 from alpha_n_daemon.runtime.devices import build_devices
-from alpha_n_daemon.planning import FloorMap
 from alpha_n_daemon.runtime.virtual_time import VirtualTimeLoop
 from alpha_n_daemon.tasks.motor import SpeedLoop
 from tests.sim.harness import RELIABLE_SIM, config, make_daemon
