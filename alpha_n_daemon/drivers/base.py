@@ -20,8 +20,12 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from alpha_n_daemon.messages import Sighting
 
 
 class DriverError(Exception):
@@ -146,3 +150,11 @@ class Camera(ABC):
 
     def close(self) -> None:  # noqa: B027 (optional hook: a camera with nothing to release)
         """Release the device."""
+
+
+class ObstacleDetector(Protocol):
+    """What the camera task runs on each frame: the Faster R-CNN, or the simulation's
+    ground truth. Defined here, with the devices, so the runtime that builds it and the
+    task that runs it both depend on this module rather than on each other."""
+
+    def detect(self, image: np.ndarray) -> list[Sighting]: ...

@@ -12,12 +12,17 @@ from typing import Any
 import structlog
 
 from alpha_n_daemon.config import AlphaNConfig
-from alpha_n_daemon.drivers.base import Camera, DriverError, MotorDriver, RfidReader
+from alpha_n_daemon.drivers.base import (
+    Camera,
+    DriverError,
+    MotorDriver,
+    ObstacleDetector,
+    RfidReader,
+)
 from alpha_n_daemon.drivers.gyro import Gyro
 from alpha_n_daemon.planning import FloorMap, RoutePlanner, grid_moves
 from alpha_n_daemon.planning.grid_count import HEADING_RAD
 from alpha_n_daemon.runtime.workers import DeviceWorker, InlineWorker, ThreadWorker
-from alpha_n_daemon.tasks.camera import ObstacleDetector
 
 
 class DeviceSetupError(Exception):

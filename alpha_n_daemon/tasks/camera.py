@@ -24,17 +24,13 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 import structlog
 
-from alpha_n_daemon.drivers.base import Camera, DriverError
-from alpha_n_daemon.messages import ObstacleReport, Sighting
+from alpha_n_daemon.drivers.base import Camera, DriverError, ObstacleDetector
+from alpha_n_daemon.messages import ObstacleReport
 from alpha_n_daemon.perception.path_assessment import assess_path, unknown_report
 from alpha_n_daemon.runtime.bus import Bus
 from alpha_n_daemon.runtime.workers import DeviceWorker
 
 log = structlog.get_logger("camera")
-
-
-class ObstacleDetector(Protocol):
-    def detect(self, image: np.ndarray) -> list[Sighting]: ...
 
 
 @runtime_checkable
