@@ -19,13 +19,10 @@ Times are seconds since the mission started; positions are in the map's world fr
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 from alpha_n_daemon.messages import NodeObservation, Pose
-from alpha_n_daemon.mission.machine import nearest_heading
 from alpha_n_daemon.mission_report import MissionResult
-from alpha_n_daemon.planning.grid_count import HEADING_RAD
 
 #: a trajectory sample at most this often ...
 TRACK_EVERY_S = 0.5
@@ -110,11 +107,8 @@ class MissionTrack:
                 self._scan = {"missed": tag, "t": t, "start": _xy(pose), "centre": None,
                               "axis_deg": None, "region_m": None, "sweep_start": None}
         elif name == "relocation_started" and self._scan is not None:
-            # the sweep's axis: the machine lines it up with the nearest grid heading
-            # of the pose it has when the sweep begins (this one)
-            axis = HEADING_RAD[nearest_heading(pose.theta)]
             self._scan.update(centre=fields.get("centre"), region_m=fields.get("region_m"),
-                              axis_deg=round(math.degrees(axis)), sweep_start=_xy(pose))
+                              axis_deg=fields.get("axis_deg"), sweep_start=_xy(pose))
         elif name == "relocated":
             self._close_scan(fields.get("node"), t, pose)
         elif name == "relocation_failed":

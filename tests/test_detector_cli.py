@@ -20,6 +20,7 @@ from alpha_n_daemon.detection.model import (
     save_checkpoint,
 )
 from alpha_n_daemon.detection.synth import SyntheticDataset
+from tests.tiny_detector import TINY_CONFIG
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
@@ -129,7 +130,7 @@ def test_cli_errors_are_one_line(capsys: pytest.CaptureFixture[str], tiny_weight
 
 def test_train_command_smoke(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
     cfg_file = tmp_path / "train.toml"
-    cfg_file.write_text(_TINY_CONFIG)
+    cfg_file.write_text(TINY_CONFIG)
     code, out, err = run_cli(
         capsys, "train", "--config", str(cfg_file), "--synthetic", "4", "--val", "2",
         "--epochs", "1", "--steps-per-epoch", "1", "--batch-size", "2", "--out",
@@ -168,31 +169,3 @@ def test_train_from_init_weights_keeps_their_architecture(
                            "--threads", "1")
     assert code != 0 and "--init-weights" in err and "not found" in err
 
-
-_TINY_CONFIG = """
-[map]
-cell_size_m = 1.0
-[[map.nodes]]
-id = "A"
-row = 0
-col = 0
-[[map.nodes]]
-id = "B"
-row = 0
-col = 2
-[[map.edges]]
-from = "A"
-to = "B"
-
-[detector]
-classes = ["box", "cone"]
-width_multiplier = 0.125
-input_size = 72
-roi_output_size = 3
-fc_width = 32
-rpn_pre_nms_top_n_train = 200
-rpn_post_nms_top_n_train = 32
-rpn_pre_nms_top_n_test = 200
-rpn_post_nms_top_n_test = 20
-roi_batch_size = 16
-"""

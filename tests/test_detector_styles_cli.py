@@ -15,37 +15,11 @@ from alpha_n_daemon.detection.model import load_checkpoint
 from alpha_n_daemon.detection.plain_scenes import PLAIN_STYLE, PlainSceneDataset
 from alpha_n_daemon.detection.synth import SyntheticDataset
 from alpha_n_daemon.detection.synth_styles import STYLE_FAMILIES
+from tests.tiny_detector import TINY_CONFIG
 
 # The commands set torch's global thread count: give it back as found, for the tests after.
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
-TINY_CONFIG = """
-[map]
-cell_size_m = 1.0
-[[map.nodes]]
-id = "A"
-row = 0
-col = 0
-[[map.nodes]]
-id = "B"
-row = 0
-col = 2
-[[map.edges]]
-from = "A"
-to = "B"
-
-[detector]
-classes = ["box", "cone"]
-width_multiplier = 0.125
-input_size = 72
-roi_output_size = 3
-fc_width = 32
-rpn_pre_nms_top_n_train = 200
-rpn_post_nms_top_n_train = 32
-rpn_pre_nms_top_n_test = 200
-rpn_post_nms_top_n_test = 20
-roi_batch_size = 16
-"""
 
 
 def run_cli(capsys: pytest.CaptureFixture[str], *argv: str) -> tuple[int, str, str]:

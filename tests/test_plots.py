@@ -282,7 +282,7 @@ def test_tag_reads_misses_and_scans_are_recorded_with_where_and_when():
                 _pose(2.6, -6.0, 20.0, 8.6))
     track.event("tag_missed", {"node": "E", "sigma_m": 0.03}, 30.0, _pose(5.1, -6.0, 30, 11))
     track.event("relocation_started", {"missed": "E", "centre": [5.0, -6.0],
-                                       "region_m": [0.08, 0.1]}, 31.0,
+                                       "region_m": [0.08, 0.1], "axis_deg": 180}, 31.0,
                 Pose(5.0, -6.01, math.pi - 0.1, 31.0, None, 11.1))
     track.event("relocated", {"node": "E"}, 38.0, _pose(5.0, -5.98, 38.0, 12.0))
     track.finish(result, 40.0, _pose(5.0, -6.0, 40.0, 12.0), None)

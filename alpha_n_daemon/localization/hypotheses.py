@@ -130,8 +130,8 @@ class PoseHypotheses:
             seen = h.approaching.get(tag)
             if seen is None or dist[i] < seen.closest_m:
                 h.approaching[tag] = _Approach(float(dist[i]), sigma_across)
-        for tag in [k for k in h.approaching if k not in
-                    {self.tag_ids[int(i)] for i in np.flatnonzero(dist < reach + 0.02)}]:
+        still_near = {self.tag_ids[int(i)] for i in np.flatnonzero(dist < reach + 0.02)}
+        for tag in [k for k in h.approaching if k not in still_near]:
             approach = h.approaching.pop(tag)
             if t - self._read_at.get(tag, -math.inf) < 10.0:
                 continue  # it was read: the fix weighed this hypothesis already

@@ -552,6 +552,7 @@ class MissionMachine:
                        scan_rpm=rfid.relocation_rpm, timeout_s=rfid.relocation_timeout_s,
                        centre=[round(c, 3) for c in centre], sigma_m=round(pose.sigma_max(), 3),
                        region_m=[round(r, 3) for r in region],
+                       axis_deg=round(math.degrees(axis)),
                        sweep_s=round(search.time_to_sweep(), 1))
             while self._inputs().now - started < rfid.relocation_timeout_s:
                 yield from self._tick(self._scan_command())
