@@ -20,6 +20,9 @@ class Pose:
     cov: tuple[float, float, float, float, float, float] | None = None
     #: odometry path length driven since start-up (absolute), m
     travelled_m: float = 0.0
+    #: the second likeliest pose hypothesis (x, y, theta) while one is still in the running
+    #: (localization/hypotheses.py): the pose is then ambiguous between the two
+    rival: tuple[float, float, float] | None = None
 
     def distance_to(self, x: float, y: float) -> float:
         return math.hypot(x - self.x, y - self.y)

@@ -38,6 +38,7 @@ class MissionResult:
     relocation_scans: list[dict] = field(default_factory=list)
     blocked_s: float = 0.0  # time spent stopped for obstacles
     relocations: int = 0  # relocation scans run (a tag was missed)
+    side_probes: int = 0  # backed over a tag to learn which side of it the robot passed
     replans: list[list[str]] = field(default_factory=list)  # routes planned after the first
     blocked_edges: list[list[str]] = field(default_factory=list)  # corridors closed (detours)
     code_mismatches: list[str] = field(default_factory=list)  # tags whose Table 1 code is off

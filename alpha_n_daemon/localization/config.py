@@ -38,6 +38,10 @@ class LocalizationConfig(StrictModel):
     #: compare the wheels' and the gyro's measure of every in-place turn (a measurement of
     #: the track error against the gyro's scale error); false: the gyro alone
     compare_turns: bool = True
+    #: a straight pass that leaves the pose ambiguous between the two sides of the tag is
+    #: settled on the spot: the robot backs over the tag along a slanted line
+    #: (driving/side_probe.py); false: drive on and let the next tags tell
+    side_probe: bool = True
     #: how well the read range is known (tag to tag, orientation): the field's edge is
     #: this soft when a tag's pass is turned into a fix (localization/tag_pass.py)
     read_range_sigma_m: float = Field(default=0.004, ge=0, le=0.1)

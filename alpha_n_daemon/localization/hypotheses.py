@@ -20,12 +20,13 @@ reset (a relocation scan found a tag) starts again from the likeliest.
 from __future__ import annotations
 
 import copy
+import dataclasses
 import math
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from alpha_n_daemon.localization.pose_filter import Fix, PoseFilter
+from alpha_n_daemon.localization.pose_filter import Fix, PassOption, PoseFilter
 from alpha_n_daemon.messages import Pose
 
 MAX_HYPOTHESES = 4
@@ -37,6 +38,11 @@ MERGE_RAD = math.radians(0.05)
 #: a side offset below this is not worth a second hypothesis: near the tag's line the chord
 #: is nearly flat in the offset, so the offset is poorly measured (and biased upward)
 SPLIT_MIN_OFFSET_M = 0.03
+#: a hypothesis whose estimate makes one side of a pass this many times likelier than the
+#: other takes that side (no split, no midpoint)
+SIDE_DECIDED_RATIO = 20.0
+#: a hypothesis at least this likely against the best is published as the pose's rival
+RIVAL_MIN_WEIGHT = 0.02
 #: a tag is being passed while the antenna is within read range + this many sigmas of it
 WATCH_SIGMAS = 3.0
 
@@ -86,7 +92,16 @@ class PoseHypotheses:
 
     @property
     def pose(self) -> Pose:
-        return self.best.pose
+        """The likeliest hypothesis's pose, with the runner-up as its rival if it is still
+        in the running (weight ratio >= RIVAL_MIN_WEIGHT)."""
+        if len(self.hypotheses) == 1:
+            return self.best.pose
+        ranked = sorted(self.hypotheses, key=lambda h: h.log_weight, reverse=True)
+        pose = ranked[0].filter.pose
+        if ranked[1].log_weight - ranked[0].log_weight < math.log(RIVAL_MIN_WEIGHT):
+            return pose
+        x = ranked[1].filter.x
+        return dataclasses.replace(pose, rival=(float(x[0]), float(x[1]), float(x[2])))
 
     @property
     def distance_m(self) -> float:
@@ -174,6 +189,9 @@ class PoseHypotheses:
                 continue
             if len(options) == 1:
                 sides = [(h, options[0])]
+            elif (decided := self._decided_side(h.filter, tag_xy, options[0],
+                                                options[1])) is not None:
+                sides = [(h, decided)]  # the hypothesis already knows the side
             elif (math.dist(options[0].point.tolist(), options[1].point.tolist())
                   < 2 * SPLIT_MIN_OFFSET_M):
                 sides = [(h, options[2])]  # near the tag's line: the sides barely differ
@@ -190,6 +208,18 @@ class PoseHypotheses:
         best = max(self.hypotheses, key=lambda h: h.log_weight)
         self._prune()
         return next(fix for h, fix in results if h is best)
+
+    @staticmethod
+    def _decided_side(f: PoseFilter, tag_xy: tuple[float, float], a: PassOption,
+                      b: PassOption) -> PassOption | None:
+        """The side this hypothesis's own estimate already picks (one side this many
+        times likelier than the other: SIDE_DECIDED_RATIO), else None. Taking the midpoint
+        instead would throw away what the estimate knows across the corridor, as after a
+        side probe, where the pass is close to the tag's line."""
+        score_a, score_b = f.score(tag_xy, a), f.score(tag_xy, b)
+        if abs(score_a - score_b) < 2.0 * math.log(SIDE_DECIDED_RATIO):
+            return None
+        return a if score_a < score_b else b
 
     def reset_on_tag(self, tag_xy: tuple[float, float], reader_offset_m: float,
                      read_range_m: float, t: float) -> None:

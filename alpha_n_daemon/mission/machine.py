@@ -30,12 +30,14 @@ from alpha_n_daemon.config import AlphaNConfig, MissionConfig
 from alpha_n_daemon.driving.avoidance import ObstacleAvoider
 from alpha_n_daemon.driving.follower import (
     ARRIVAL_TOLERANCE_M,
+    K_HEADING,
     Segment,
     follow_command,
     turn_command,
     wrap,
 )
 from alpha_n_daemon.driving.relocation import ShuttleSearch
+from alpha_n_daemon.driving.side_probe import ProbePlan, plan_probe
 from alpha_n_daemon.messages import NodeObservation, ObstacleReport, PathState, Pose, PoseReset
 from alpha_n_daemon.mission.tag_watch import CorridorTagWatch, NodeTagWatch, miss_margin_m
 from alpha_n_daemon.mission_report import MissionResult
@@ -56,6 +58,13 @@ CLEAR_HYSTERESIS_M = 0.15
 #: lanes that find the tag are the ones that look close to a wall
 SCAN_WALL_MARGIN_M = 0.04
 SCAN_SIGMA_CAP_M = 0.1
+#: the side probe backs over the tag this slowly (a short chord, finely polled) ...
+PROBE_SPEED_MPS = 0.1
+#: ... at most this many times per pass, and only while the two sides are this far apart
+MAX_PROBES_PER_PASS = 2
+PROBE_MIN_SEPARATION_M = 0.02
+#: a probe's phases that wait for the robot (to stop, to back) give up after this long
+PROBE_STEP_TIMEOUT_S = 6.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -185,6 +194,9 @@ class MissionMachine:
         self._way_blocked = Stopwatch()  # the local planner finds no way
         self._scan: _Scan | None = None
         self._searching = False  # relocating: any tag read is the answer
+        #: the latest tag read: (tag id, odometry distance at the read: names the pass)
+        self._last_read: tuple[str, float] | None = None
+        self._probes: dict[tuple[str, float], int] = {}  # side probes run per pass
 
     # ------------------------------------------------------------------ stepping
 
@@ -473,8 +485,13 @@ class MissionMachine:
     def _observe(self, obs: NodeObservation) -> None:
         result = self.result
         tag = obs.tag.node_id
+        again = self._last_read is not None and self._last_read[0] == tag
+        if self.map.is_tag(tag) and not again:
+            self._last_read = (tag, self._inputs().distance_m)
         if result.visited and result.visited[-1] == tag:
             return  # the same tag again (resting on it)
+        if again and self.map.corridor_tag(tag) is not None:
+            return  # a corridor tag read again (a side probe backed over it)
         if self._nodes.take(tag):
             if self.phase != "verifying_source":
                 result.tags_expected += 1
@@ -630,6 +647,10 @@ class MissionMachine:
         while True:
             inp = self._inputs()
             pose = inp.pose
+            probe = self._probe_due(pose)
+            if probe is not None:
+                yield from self._probe_side(*probe, segment)
+                continue
             cap = self._obstacle_speed_cap(inp)
             if cap == 0.0:
                 yield from self._tick((0.0, 0.0))
@@ -651,6 +672,66 @@ class MissionMachine:
                     yield from self._tick((0.0, 0.0))
                 return
             yield from self._tick(self._twist(v, omega))
+
+    # ------------------------------------------------------------------ side probe
+
+    def _probe_due(self, pose: Pose) -> tuple[str, tuple[str, float], ProbePlan] | None:
+        """A probe to run now: the pose is ambiguous between the two sides of the tag
+        just passed (localization/hypotheses.py publishes the runner-up as its rival)."""
+        if (not self.cfg.localization.side_probe or pose.rival is None
+                or self._last_read is None or self._searching):
+            return None
+        tag, _ = key = self._last_read
+        if self._probes.get(key, 0) >= MAX_PROBES_PER_PASS:
+            return None
+        rival = pose.rival
+        if math.hypot(pose.x - rival[0], pose.y - rival[1]) < PROBE_MIN_SEPARATION_M:
+            return None
+        rfid = self.cfg.rfid
+        plan = plan_probe((pose.x, pose.y, pose.theta), rival, self.map.tag_position_m(tag),
+                          rfid.reader_offset_m, rfid.read_range_m)
+        if plan is None:
+            self._probes[key] = MAX_PROBES_PER_PASS  # nothing to learn from this pass
+            return None
+        return tag, key, plan
+
+    def _probe_side(self, tag: str, key: tuple[str, float], plan: ProbePlan,
+                    segment: Segment) -> Flow:
+        """Stop, turn a few degrees, back over the tag along the slanted line, turn back
+        (driving/side_probe.py); the localizer weighs the back pass against both sides."""
+        self._probes[key] = self._probes.get(key, 0) + 1
+        self.result.side_probes += 1
+        phase, self.phase = self.phase, "probing_side"
+        rfid = self.cfg.rfid
+        until = self._inputs().now + PROBE_STEP_TIMEOUT_S
+        while abs(self._inputs().velocity[0]) > 0.01 and self._inputs().now < until:
+            yield from self._tick((0.0, 0.0))
+        pose = self._pose()
+        if pose.rival is not None:  # re-plan from where it stopped
+            replanned = plan_probe((pose.x, pose.y, pose.theta), pose.rival,
+                                   self.map.tag_position_m(tag), rfid.reader_offset_m,
+                                   rfid.read_range_m)
+            plan = replanned if replanned is not None else plan
+        self._emit("side_probe", tag=tag, turn_deg=round(math.degrees(plan.turn_rad), 1),
+                   back_m=round(plan.back_m, 3),
+                   offsets_m=[round(plan.offset_best_m, 3), round(plan.offset_rival_m, 3)])
+        heading = pose.theta + plan.turn_rad
+        yield from self._turn_to(heading)
+        x0, y0 = self._pose().x, self._pose().y
+        until = self._inputs().now + PROBE_STEP_TIMEOUT_S
+        while self._inputs().now < until:
+            p = self._pose()
+            backed = -((p.x - x0) * math.cos(heading) + (p.y - y0) * math.sin(heading))
+            if backed >= plan.back_m:
+                break
+            omega = max(-self.cfg.robot.turn_rate_rps,
+                        min(self.cfg.robot.turn_rate_rps, K_HEADING * wrap(heading - p.theta)))
+            yield from self._tick(self._twist(-PROBE_SPEED_MPS, omega))
+        until = self._inputs().now + PROBE_STEP_TIMEOUT_S
+        while abs(self._inputs().velocity[0]) > 0.01 and self._inputs().now < until:
+            yield from self._tick((0.0, 0.0))
+        yield from self._turn_to(segment.heading)
+        self.phase = phase
 
     def _steer_around(self, out: Any, now: float,
                       corridor: tuple[str, str] | None) -> tuple[float, float]:

@@ -40,6 +40,10 @@ class Localizer:
         #: a gyro sample older than this beside a wheel reading is stale (gyro failing)
         self.gyro_stale_s = 3 * gyro_period_s + 0.02
         self._last_fix: tuple[str, float] | None = None  # tag id, distance_m at its fix
+        #: tags read whose pass has not ended yet, with the odometry distance at their
+        #: latest read (the RFID task re-publishes a tag that stays in the field once per
+        #: debounce period: the same pass, not a new read)
+        self._in_field: dict[str, float] = {}
         bus.pose.publish(self.filter.pose)
 
     async def run(self) -> None:
@@ -73,7 +77,17 @@ class Localizer:
         if not self.map.is_tag(tag.node_id):
             log.warning("tag_for_unknown_node", node=tag.node_id, uid=tag.uid)
             return NodeObservation(tag, False, math.nan, "not a tag of this map")
-        if (self._last_fix is not None and self._last_fix[0] == tag.node_id
+        if self.filter_config.tag_passes:
+            travelled = self.filter.distance_m
+            previous = self._in_field.get(tag.node_id)
+            self._in_field[tag.node_id] = travelled
+            # No drive across a field is longer than its diameter: farther than that since
+            # the last read, it is a new pass (the end of the last was lost).
+            if previous is not None and travelled - previous <= 2 * self.rfid.read_range_m + 0.05:
+                # still in the field since its first read (resting on it, or a slow pass
+                # longer than the debounce period): the first read was the fix
+                return NodeObservation(tag, False, math.nan, "same tag again")
+        elif (self._last_fix is not None and self._last_fix[0] == tag.node_id
                 and self.filter.distance_m - self._last_fix[1] < self.rfid.read_range_m):
             # resting on it (the reader re-publishes it): nothing new to learn
             return NodeObservation(tag, False, math.nan, "same tag again")
@@ -94,6 +108,7 @@ class Localizer:
     def observe_pass(self, tag_pass: TagPass) -> None:
         """A tag left the field: where the antenna entered and left it is a second fix,
         sharper than the read's (it sees across the direction of travel, too)."""
+        self._in_field.pop(tag_pass.node_id, None)
         if not self.filter_config.tag_passes or not self.map.is_tag(tag_pass.node_id):
             return  # off, or not a tag of this map (the read already said so)
         entered = None if tag_pass.before_t is None else (tag_pass.before_t, tag_pass.first_t)
