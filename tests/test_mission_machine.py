@@ -9,6 +9,7 @@ for), a lost robot, a blocked path, the wait and the return.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable
 
@@ -246,3 +247,76 @@ def test_abort_closes_the_report_as_interrupted() -> None:
     assert machine.result.status == "failed"
     assert machine.result.sim_time_s == pytest.approx(robot.t, abs=PERIOD)
     assert machine.step(robot.inputs(machine)).finished
+
+
+class AmbiguousAfterPass(Robot):
+    """Drives `BIAS` right of where it believes until it passes `tag`; once out of the
+    tag's field it knows where it is, but the mirror image across the tag's line stays in
+    the running as the pose's rival (as the localizer's hypotheses publish it) until the
+    tag is read again."""
+
+    BIAS = 0.03
+
+    def __init__(self, cfg, floor_map: FloorMap, tag: str):
+        super().__init__(cfg, floor_map)
+        self.tag = tag
+        self.tag_y = floor_map.tag_position_m(tag)[1]
+        self.stage = "before"  # -> "in field" -> "ambiguous" -> "settled"
+
+    def observations(self, machine: MissionMachine) -> tuple[NodeObservation, ...]:
+        seen = super().observations(machine)
+        read = any(o.tag.node_id == self.tag for o in seen)
+        if self.stage == "before" and read:
+            self.stage = "in field"
+        elif self.stage == "in field" and self.tag not in self.in_range:
+            self.stage = "ambiguous"  # the pass ended: the localizer split
+        elif self.stage == "ambiguous" and read:
+            self.stage = "settled"  # the back pass told the sides apart
+        return seen
+
+    def inputs(self, machine: MissionMachine) -> MissionInputs:
+        inp = super().inputs(machine)
+        pose = inp.pose
+        if self.stage in ("before", "in field"):
+            pose = dataclasses.replace(pose, y=pose.y + self.BIAS)
+        elif self.stage == "ambiguous":
+            pose = dataclasses.replace(pose, rival=(pose.x, 2 * self.tag_y - pose.y,
+                                                    -pose.theta))
+        return dataclasses.replace(inp, pose=pose)
+
+
+def probing_robot(**localization) -> tuple[MissionMachine, AmbiguousAfterPass]:
+    raw = line_floor(map={"tag_spacing_m": 2.0}, mission={"return_to_source": False},
+                     localization=localization)
+    cfg = config(raw)
+    floor_map = FloorMap.from_config(cfg.map)
+    machine = MissionMachine(cfg, floor_map, cfg.missions[0], "1-test")
+    return machine, AmbiguousAfterPass(cfg, floor_map, "c0-1")
+
+
+def test_an_ambiguous_side_is_settled_by_backing_over_the_tag() -> None:
+    machine, robot = probing_robot()
+    robot.run(machine)
+    r = machine.result
+    assert r.status == "completed", r.failure
+    assert robot.stage == "settled"  # the back line crossed the tag's field
+    assert r.side_probes == 1
+    assert "probing_side" in robot.phases
+    (probe,) = [e for s in robot.steps for e in s.events if e.name == "side_probe"]
+    assert probe.fields["tag"] == "c0-1"
+    best, rival = probe.fields["offsets_m"]
+    assert abs(best) < abs(rival)  # the likelier side passes the tag closer
+    # it backed (both wheels turning backwards) and did so slowly
+    backing = [s.wheel_rpm for s in robot.steps if s.wheel_rpm[0] < 0 and s.wheel_rpm[1] < 0]
+    assert backing
+    # the re-read is not a second corridor tag, nor a miss
+    assert r.tags_first_pass == r.tags_expected and r.corridor_tags_missed == []
+    assert r.visited == ["A", "B", "C"]
+
+
+def test_no_probe_when_side_probes_are_off() -> None:
+    machine, robot = probing_robot(side_probe=False)
+    robot.run(machine)
+    assert machine.result.status == "completed"
+    assert machine.result.side_probes == 0 and "probing_side" not in robot.phases
+    assert robot.stage == "ambiguous"

@@ -5,7 +5,10 @@ from __future__ import annotations
 
 import pytest
 
+from alpha_n_daemon.localization.config import LocalizationConfig
 from alpha_n_daemon.localization.hypotheses import PoseHypotheses
+from alpha_n_daemon.localization.pose_filter import PoseFilter
+from alpha_n_daemon.messages import Pose
 from tests.test_tag_pass import R, Robot, make_filter
 
 
@@ -64,3 +67,39 @@ def test_a_pass_over_the_tag_line_does_not_split() -> None:
     hyps.pass_fix("t1", tags["t1"], (robot.before, robot.first), (robot.last, robot.gone),
                   0.0, R, gate_m=1.0)
     assert len(hyps.hypotheses) == 1 and hyps.splits == 0
+
+
+def test_the_runner_up_travels_in_the_pose_as_its_rival() -> None:
+    hyps, robot, _ = passed_beside_a_tag()
+    pose = hyps.pose
+    assert pose.rival is not None
+    best, other = sorted(hyps.hypotheses, key=lambda h: h.log_weight, reverse=True)
+    assert (pose.x, pose.y) == pytest.approx((float(best.filter.x[0]), float(best.filter.x[1])))
+    assert pose.rival == pytest.approx(tuple(float(v) for v in other.filter.x[:3]))
+    # the rival is the mirror image: across the tag's line from the best
+    assert (pose.y - 0.0) * (pose.rival[1] - 0.0) < 0
+
+
+def test_a_single_hypothesis_has_no_rival() -> None:
+    hyps = PoseHypotheses(make_filter(), {"t1": (1.0, 0.0)}, 0.0, R, 0.95)
+    assert hyps.pose.rival is None
+
+
+def test_an_estimate_that_already_knows_the_side_takes_it_without_splitting() -> None:
+    # the estimate is sure of its place across the corridor (5 mm): the mirror side of a
+    # pass 4 cm beside the tag is 16 sigmas away, so no second hypothesis is made
+    cfg = LocalizationConfig(calibrate_online=False, initial_position_sigma_m=0.005,
+                             read_range_sigma_m=0.002)
+    sure = PoseFilter(Pose(0.0, -0.04, 0.0, 0.0), cfg, Robot.MPC, Robot.TRACK)
+    tags = {"t1": (1.0, 0.0)}
+    hyps = PoseHypotheses(sure, tags, 0.0, R, 0.95)
+    robot = Robot(hyps.hypotheses[0].filter, y0=-0.04, tag=tags["t1"])
+    robot.f = hyps  # type: ignore[assignment]
+    robot.straight(1.15)
+    assert robot.before is not None and robot.first is not None
+    assert robot.last is not None and robot.gone is not None
+    fix = hyps.pass_fix("t1", tags["t1"], (robot.before, robot.first),
+                        (robot.last, robot.gone), 0.0, R, gate_m=1.0)
+    assert fix.applied
+    assert len(hyps.hypotheses) == 1 and hyps.splits == 0
+    assert abs(float(hyps.best.x[1]) - robot.y) < 0.01  # kept its side, not the midpoint
