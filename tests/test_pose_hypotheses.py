@@ -3,6 +3,8 @@ tag one of them should have read and did not tells them apart, a reset starts ag
 
 from __future__ import annotations
 
+import math
+
 import pytest
 
 from alpha_n_daemon.localization.config import LocalizationConfig
@@ -103,3 +105,23 @@ def test_an_estimate_that_already_knows_the_side_takes_it_without_splitting() ->
     assert fix.applied
     assert len(hyps.hypotheses) == 1 and hyps.splits == 0
     assert abs(float(hyps.best.x[1]) - robot.y) < 0.01  # kept its side, not the midpoint
+
+
+def test_driving_on_out_of_the_field_says_nothing_about_the_sides() -> None:
+    hyps, robot, _ = passed_beside_a_tag()
+    robot.straight(0.5)
+    assert len(hyps.hypotheses) == 2
+    assert hyps.weights == pytest.approx([0.5, 0.5], abs=0.05)
+
+
+def test_backing_over_the_tag_unread_fades_the_side_that_expected_the_read() -> None:
+    # a side probe: turn 10 degrees right, back over the tag. The hypothesis right of the
+    # tag (y < 0) backs up across it 1.5 cm beside it and would read it; its mirror passes
+    # 6.5 cm beside it. No read comes: the mirror is the robot.
+    hyps, robot, _ = passed_beside_a_tag()
+    turn = round(math.radians(10.0) * Robot.TRACK / Robot.MPC / 2)
+    robot.step(turn, -turn)
+    for _ in range(round(0.4 / 0.006)):
+        robot.step(-60, -60)
+    assert max(hyps.weights) > 0.9
+    assert float(hyps.best.x[1]) > 0.0  # the side whose back line missed the field

@@ -45,6 +45,9 @@ SIDE_DECIDED_RATIO = 20.0
 RIVAL_MIN_WEIGHT = 0.02
 #: a tag is being passed while the antenna is within read range + this many sigmas of it
 WATCH_SIGMAS = 3.0
+#: after a pass has ended, the antenna must come back this much closer to the tag than it
+#: was then for its next approach to count (a side probe backing over the tag)
+COME_BACK_M = 0.01
 
 
 def _normal_cdf(z: float) -> float:
@@ -57,6 +60,10 @@ class _Approach:
 
     closest_m: float
     sigma_m: float
+    started_t: float  # a read of the tag since then: the fix weighed the hypothesis
+    #: begun where a pass of the tag ended: it counts only if the antenna comes back
+    #: closer than this (COME_BACK_M), not as it drives on out of the field
+    from_m: float = math.inf
 
 
 @dataclass
@@ -78,6 +85,7 @@ class PoseHypotheses:
         self.hypotheses = [Hypothesis(first)]
         self.tag_ids = list(tags)
         self.tag_xy = np.array([tags[t] for t in self.tag_ids], dtype=float).reshape(-1, 2)
+        self._index = {tag: i for i, tag in enumerate(self.tag_ids)}
         self.offset = reader_offset_m
         self.range = read_range_m
         self.read_probability = read_probability
@@ -126,34 +134,55 @@ class PoseHypotheses:
             self._prune()
         return self.pose
 
-    def _watch_tags(self, h: Hypothesis, t: float) -> None:
-        """Negative information: a tag this hypothesis's antenna has just passed within
-        reach of, unread, makes it less likely by the probability of that miss."""
-        if not len(self.tag_ids):
-            return
+    def _antenna_view(self, h: Hypothesis) -> tuple[np.ndarray, float, float]:
+        """Every tag's distance from this hypothesis's antenna; its position's sigma, in
+        the largest direction and across the way (what a miss says)."""
         f = h.filter
         x, y, theta = float(f.x[0]), float(f.x[1]), float(f.x[2])
         ax, ay = x + self.offset * math.cos(theta), y + self.offset * math.sin(theta)
         P = f.P[:2, :2]
         sigma = math.sqrt(max(float(np.linalg.eigvalsh(P)[-1]), 1e-12))
-        n = np.array([-math.sin(theta), math.cos(theta)])  # across the way: what a miss says
+        n = np.array([-math.sin(theta), math.cos(theta)])
         sigma_across = math.sqrt(max(float(n @ P @ n), 1e-12))
-        reach = self.range + WATCH_SIGMAS * sigma
         dist = np.hypot(self.tag_xy[:, 0] - ax, self.tag_xy[:, 1] - ay)
+        return dist, sigma, sigma_across
+
+    def _watch_tags(self, h: Hypothesis, t: float) -> None:
+        """Negative information: a tag this hypothesis's antenna has just passed within
+        reach of, unread, makes it less likely by the probability of that miss."""
+        if not len(self.tag_ids):
+            return
+        dist, sigma, sigma_across = self._antenna_view(h)
+        reach = self.range + WATCH_SIGMAS * sigma
         for i in np.flatnonzero(dist < reach):
             tag = self.tag_ids[int(i)]
             seen = h.approaching.get(tag)
-            if seen is None or dist[i] < seen.closest_m:
-                h.approaching[tag] = _Approach(float(dist[i]), sigma_across)
+            if seen is None:
+                h.approaching[tag] = _Approach(float(dist[i]), sigma_across, t)
+            elif dist[i] < seen.closest_m:
+                seen.closest_m, seen.sigma_m = float(dist[i]), sigma_across
         still_near = {self.tag_ids[int(i)] for i in np.flatnonzero(dist < reach + 0.02)}
         for tag in [k for k in h.approaching if k not in still_near]:
             approach = h.approaching.pop(tag)
-            if t - self._read_at.get(tag, -math.inf) < 10.0:
+            if self._read_at.get(tag, -math.inf) >= approach.started_t:
                 continue  # it was read: the fix weighed this hypothesis already
+            if approach.closest_m > approach.from_m - COME_BACK_M:
+                continue  # drove on out of the field its pass had just left
             s = max(approach.sigma_m, 1e-3)
             m = approach.closest_m
             p_inside = _normal_cdf((self.range - m) / s) - _normal_cdf((-self.range - m) / s)
             h.log_weight += math.log(max(1.0 - self.read_probability * p_inside, 1e-6))
+
+    def _after_pass(self, tag_id: str, t: float) -> None:
+        """The pass has ended: each hypothesis's next approach of the tag starts here, so
+        a side probe that backs over it unread weighs against the hypothesis that expected
+        the read."""
+        if tag_id not in self._index:
+            return
+        i = self._index[tag_id]
+        for h in self.hypotheses:
+            dist, _, sigma_across = self._antenna_view(h)
+            h.approaching[tag_id] = _Approach(math.inf, sigma_across, t, float(dist[i]))
 
     # ------------------------------------------------------------------ correction
 
@@ -207,6 +236,7 @@ class PoseHypotheses:
         self.hypotheses = grown
         best = max(self.hypotheses, key=lambda h: h.log_weight)
         self._prune()
+        self._after_pass(tag_id, left[1])
         return next(fix for h, fix in results if h is best)
 
     @staticmethod
