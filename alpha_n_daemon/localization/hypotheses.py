@@ -37,7 +37,7 @@ MERGE_M = 0.004
 MERGE_RAD = math.radians(0.05)
 #: a side offset below this is not worth a second hypothesis: near the tag's line the chord
 #: is nearly flat in the offset, so the offset is poorly measured (and biased upward)
-SPLIT_MIN_OFFSET_M = 0.03
+SPLIT_MIN_OFFSET_M = 0.02
 #: a hypothesis whose estimate makes one side of a pass this many times likelier than the
 #: other takes that side (no split, no midpoint)
 SIDE_DECIDED_RATIO = 20.0
