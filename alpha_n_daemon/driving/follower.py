@@ -49,9 +49,31 @@ class Segment:
         return dx * ux + dy * uy, -dx * uy + dy * ux
 
 
+#: a heading change this large is a turn-around: either way round costs about the same
+TURN_AROUND_RAD = math.radians(150.0)
+
+
+def planned_turn(error_rad: float, rotation_rad: float) -> float:
+    """The signed angle to turn in place for a heading change of `error_rad` (wrapped to
+    +-pi): the short way, except a turn-around, which goes the way that brings the net
+    rotation so far (`rotation_rad`, counter-clockwise positive) back toward zero. A gyro's
+    scale error (or the wheels' track error) turns the heading by a fraction of the net
+    rotation, so turn-arounds that undo each other, and the turns before them, leave none
+    of it, where two the same way round leave 2 x 360 degrees x the error (3.6 degrees at
+    0.5%)."""
+    if abs(error_rad) < TURN_AROUND_RAD:
+        return error_rad
+    other = error_rad - math.copysign(2.0 * math.pi, error_rad)
+    return min((error_rad, other), key=lambda turn: abs(rotation_rad + turn))
+
+
 def turn_command(pose: Pose, target_heading: float, max_rate: float) -> tuple[float, bool]:
-    """(yaw rate, done) for an in-place turn."""
-    error = wrap(target_heading - pose.theta)
+    """(yaw rate, done) for an in-place turn, the short way."""
+    return turn_rate(wrap(target_heading - pose.theta), max_rate)
+
+
+def turn_rate(error: float, max_rate: float) -> tuple[float, bool]:
+    """(yaw rate, done) for an in-place turn with `error` radians (signed) still to go."""
     if abs(error) <= TURN_TOLERANCE_RAD:
         return 0.0, True
     rate = max(-max_rate, min(max_rate, K_HEADING * error))

@@ -33,7 +33,8 @@ from alpha_n_daemon.driving.follower import (
     K_HEADING,
     Segment,
     follow_command,
-    turn_command,
+    planned_turn,
+    turn_rate,
     wrap,
 )
 from alpha_n_daemon.driving.relocation import ShuttleSearch
@@ -197,6 +198,10 @@ class MissionMachine:
         #: the latest tag read: (tag id, odometry distance at the read: names the pass)
         self._last_read: tuple[str, float] | None = None
         self._probes: dict[tuple[str, float], int] = {}  # side probes run per pass
+        #: the estimate's net rotation since the mission began (CCW positive): which way
+        #: round a turn-around goes
+        self._rotation_rad = 0.0
+        self._last_theta: float | None = None
 
     # ------------------------------------------------------------------ stepping
 
@@ -205,6 +210,10 @@ class MissionMachine:
         if self._finished:
             return MissionStep((0.0, 0.0), (), None, True)
         self.inp = inputs
+        theta = inputs.pose.theta
+        if self._last_theta is not None:
+            self._rotation_rad += wrap(theta - self._last_theta)
+        self._last_theta = theta
         command: tuple[float, float] = (0.0, 0.0)
         try:
             if self._flow is None:
@@ -631,8 +640,15 @@ class MissionMachine:
         yield from self._follow_segment(segment, stop_at_end=True)
 
     def _turn_to(self, theta: float) -> Flow:
+        """Turn in place to heading `theta`; a turn-around goes the way that undoes the
+        net rotation so far (driving/follower.py: planned_turn)."""
+        last = self._pose().theta
+        remaining = planned_turn(wrap(theta - last), self._rotation_rad)
         while True:
-            omega, done = turn_command(self._pose(), theta, self.cfg.robot.turn_rate_rps)
+            heading = self._pose().theta
+            remaining -= wrap(heading - last)
+            last = heading
+            omega, done = turn_rate(remaining, self.cfg.robot.turn_rate_rps)
             if done:
                 yield from self._tick((0.0, 0.0))
                 return
