@@ -125,3 +125,19 @@ def test_backing_over_the_tag_unread_fades_the_side_that_expected_the_read() -> 
         robot.step(-60, -60)
     assert max(hyps.weights) > 0.9
     assert float(hyps.best.x[1]) > 0.0  # the side whose back line missed the field
+
+
+def test_a_read_the_hypothesis_passing_far_beside_the_tag_could_hardly_make_fades() -> None:
+    # two hypotheses, one driving straight at the tag, one 9 cm beside its line: a read
+    # is likely by the first, and by the second only if it is 1 sigma off across the way
+    tags = {"t1": (1.0, 0.0)}
+    hyps = PoseHypotheses(make_filter(), tags, 0.0, R, 0.95)
+    beside = hyps.hypotheses[0].clone()
+    beside.filter.x[1] += 0.09
+    hyps.hypotheses.append(beside)
+    robot = Robot(hyps.hypotheses[0].filter, y0=0.0, tag=tags["t1"])
+    robot.f = hyps  # type: ignore[assignment]
+    robot.straight(0.94)  # the antenna reaches the field's edge
+    hyps.fix("t1", tags["t1"], robot.t, 0.0, R, 0.02, gate_m=1.0)
+    on_line = max(range(2), key=lambda i: -abs(float(hyps.hypotheses[i].filter.x[1])))
+    assert hyps.weights[on_line] > 0.9

@@ -45,6 +45,9 @@ SIDE_DECIDED_RATIO = 20.0
 RIVAL_MIN_WEIGHT = 0.02
 #: a tag is being passed while the antenna is within read range + this many sigmas of it
 WATCH_SIGMAS = 3.0
+#: a read weighs each hypothesis by how likely it made the antenna's line to cross the
+#: field; this much at least (its covariance may be too small)
+MIN_REACH_PROBABILITY = 0.01
 #: after a pass has ended, the antenna must come back this much closer to the tag than it
 #: was then for its next approach to count (a side probe backing over the tag)
 COME_BACK_M = 0.01
@@ -173,6 +176,21 @@ class PoseHypotheses:
             p_inside = _normal_cdf((self.range - m) / s) - _normal_cdf((-self.range - m) / s)
             h.log_weight += math.log(max(1.0 - self.read_probability * p_inside, 1e-6))
 
+    def _reach_probability(self, h: Hypothesis, tag_xy: tuple[float, float]) -> float:
+        """How likely this hypothesis made it that the antenna's line of travel (along its
+        heading, either way) crosses the tag's field: the read's own fix weighs where, this
+        weighs whether. A side probe's back line that passes 7.5 cm beside the tag by the
+        rival makes a read nearly impossible by it, which the fix alone (a read anywhere on
+        the field's edge) says only weakly."""
+        f = h.filter
+        theta = float(f.x[2])
+        ax = float(f.x[0]) + self.offset * math.cos(theta)
+        ay = float(f.x[1]) + self.offset * math.sin(theta)
+        n = np.array([-math.sin(theta), math.cos(theta)])
+        beside = abs(float(n @ np.array([tag_xy[0] - ax, tag_xy[1] - ay])))
+        s = max(math.sqrt(max(float(n @ f.P[:2, :2] @ n), 0.0)), 1e-3)
+        return _normal_cdf((self.range - beside) / s) - _normal_cdf((-self.range - beside) / s)
+
     def _after_pass(self, tag_id: str, t: float) -> None:
         """The pass has ended: each hypothesis's next approach of the tag starts here, so
         a side probe that backs over it unread weighs against the hypothesis that expected
@@ -190,6 +208,10 @@ class PoseHypotheses:
             reader_offset_m: float, read_range_m: float, poll_period_s: float,
             gate_m: float) -> Fix:
         self._read_at[tag_id] = read_t
+        if len(self.hypotheses) > 1:
+            for h in self.hypotheses:
+                h.log_weight += math.log(max(self._reach_probability(h, tag_xy),
+                                             MIN_REACH_PROBABILITY))
         results = []
         for h in self.hypotheses:
             fix = h.filter.fix(tag_xy, read_t, reader_offset_m, read_range_m, poll_period_s,
