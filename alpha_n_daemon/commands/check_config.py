@@ -4,7 +4,9 @@ What `run` would refuse, this refuses too: besides the config's own validation (
 `load_config` does for every command, missions' routes included), the checks that start-up
 makes before anything moves: the robot backend's driver choices (the very checks of
 runtime.devices.build_robot_devices) and the detector's weights file (it must exist, be a
-regular file and load as a detector checkpoint that fits `[detector]`).
+regular file and load as a detector checkpoint that fits `[detector]`). Where the config
+runs the detector model (`detector_model_use`), the weights are also loaded as the daemon
+loads them (`detector_load_problems`, which `run` makes too before anything moves).
 """
 
 from __future__ import annotations
@@ -46,7 +48,39 @@ def run(args: argparse.Namespace) -> int:
 
 def startup_problems(cfg: AlphaNConfig) -> list[ConfigProblem]:
     """What start-up would refuse in a config that validates: every problem, none moved."""
-    return [*_robot_backend_problems(cfg), *detector_weights_problems(cfg)]
+    problems = [*_robot_backend_problems(cfg), *detector_weights_problems(cfg)]
+    if not any(p.where == "detector.weights" for p in problems):
+        problems += detector_load_problems(cfg)
+    return problems
+
+
+def detector_model_use(cfg: AlphaNConfig) -> str | None:
+    """The setting that makes start-up build the detector model, None where it does not (as
+    runtime.devices decides): the robot backend always runs it, the simulation only with
+    `[camera] sim_detector = "model"` (its "ground_truth" detector reads the world)."""
+    if cfg.runtime.backend == "robot":
+        return 'runtime.backend = "robot"'
+    if cfg.camera.sim_detector == "model":
+        return 'camera.sim_detector = "model"'
+    return None
+
+
+def detector_load_problems(cfg: AlphaNConfig) -> list[ConfigProblem]:
+    """Where the config runs the detector model (`detector_model_use`) and names weights:
+    load them as the daemon will (live_detector.load_configured_model), so what the header
+    check cannot see (weights whose shapes are not the network's, ...) is refused before
+    anything moves. Imports torch and builds the model: a fraction of a second for the
+    shipped one, on top of torch's import."""
+    if cfg.detector.weights is None or detector_model_use(cfg) is None:
+        return []
+    from alpha_n_daemon.detection.live_detector import load_configured_model
+
+    try:
+        load_configured_model(cfg.detector)
+    except ValueError as exc:  # model.CheckpointError: importing it here would import torch
+        #                        before load_configured_model sets up its threads
+        return [ConfigProblem("detector.weights", str(exc))]
+    return []
 
 
 class _DriversReached(Exception):
@@ -103,6 +137,8 @@ def detector_weights_problems(cfg: AlphaNConfig) -> list[ConfigProblem]:
         return problem(str(exc))
     if not stat.S_ISREG(info.st_mode):
         return problem("not a regular file")
+    if info.st_size == 0:
+        return problem("empty file, not a detector checkpoint")
     payload = read_checkpoint_header(path)
     if isinstance(payload, str):
         return problem(payload)

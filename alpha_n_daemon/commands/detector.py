@@ -8,7 +8,14 @@
   `--styles flat,low_light,degraded,plain` adds the leave-one-style-out protocol: each
   style family's own held-out set, reported separately ("plain": the independent drawer
   of detection/plain_scenes.py); `train --train-styles` picks the families trained on.
-- `detect`: run the configured model on image files; `--out` writes annotated images.
+- `detect`: run the configured model on image files; `--out` writes annotated images. An
+  image it cannot run (missing, not an image, a shape beyond model.MAX_ASPECT_RATIO or
+  under model.MIN_IMAGE_SIDE) is named on stderr with why and in `--json`'s "errors"; the
+  others are reported as usual, and the exit status is then 2.
+
+A weights file that is not a usable checkpoint (`--weights`, `--init-weights`, `[detector]
+weights`), or a `--score-threshold` outside [0, 1], is a one-line error and exit 2, before
+anything runs.
 
 The model architecture and thresholds come from the config's `[detector]` section (its
 defaults describe the shipped model); the camera geometry from `[camera]`, the robot's path
@@ -20,7 +27,9 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import shutil
+import stat
 import sys
 import time
 from collections.abc import Sequence
@@ -30,6 +39,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from alpha_n_daemon import exit_codes
 from alpha_n_daemon.commands import CommandError, load_config_or_exit
 from alpha_n_daemon.config import RobotConfig
 from alpha_n_daemon.detection.camera_model import CameraConfig
@@ -75,6 +85,22 @@ def _add_data(p: argparse.ArgumentParser, default_n: int, default_seed: int) -> 
     g.add_argument("--skip-unknown", action="store_true",
                    help="drop objects of classes the detector does not know (default: error)")
     p.set_defaults(default_n=default_n)
+
+
+def score_threshold(text: str) -> float:
+    """argparse type of --score-threshold: a number in [0, 1] (nan and inf are not)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a number in [0, 1], got {text!r}") from None
+    if not (math.isfinite(value) and 0.0 <= value <= 1.0):
+        raise argparse.ArgumentTypeError(f"must be in [0, 1], got {text!r}")
+    return value
+
+
+def _add_score_threshold(p: argparse.ArgumentParser, help: str) -> None:
+    p.add_argument("--score-threshold", type=score_threshold, default=None, metavar="P",
+                   help=help)
 
 
 def _add_path(p: argparse.ArgumentParser) -> None:
@@ -260,7 +286,7 @@ def run_train(args: argparse.Namespace) -> int:
                            "continues OUT/last.pt with its own schedule")
     cfg = _load_cfg(args.config)
     _set_threads(args.threads or cfg.detector.torch_threads)
-    from alpha_n_daemon.detection.model import FasterRCNN, load_model
+    from alpha_n_daemon.detection.model import CheckpointError, FasterRCNN, load_model
     from alpha_n_daemon.detection.train import Trainer, TrainOptions, prepare_samples
 
     path = _path_geometry(args, cfg)
@@ -268,7 +294,7 @@ def run_train(args: argparse.Namespace) -> int:
     if args.init_weights:
         try:
             initial = load_model(args.init_weights)[0]
-        except (FileNotFoundError, ValueError) as exc:
+        except CheckpointError as exc:
             raise CommandError(f"--init-weights: {exc}") from None
         initial.train()
         dcfg = initial.cfg
@@ -361,8 +387,8 @@ def _register_evaluate(dsub: argparse._SubParsersAction) -> None:
     _add_data(p, default_n=500, default_seed=1000)
     p.add_argument("--weights", metavar="FILE",
                    help="checkpoint to evaluate (default: the config's, i.e. the shipped model)")
-    p.add_argument("--score-threshold", type=float, default=None,
-                   help="operating threshold (default: [detector] score_threshold)")
+    _add_score_threshold(p, "operating threshold in [0, 1] (default: [detector] "
+                            "score_threshold)")
     p.add_argument("--plots", metavar="DIR", help="write pr_curves.png and roc.png here")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--threads", type=int, default=None)
@@ -386,9 +412,12 @@ CURVE_SCORE_FLOOR = 0.05
 
 def _model_from(cfg: _Settings, weights: str | None, from_config_file: bool) -> Any:
     """The model to run: `--weights` with its own architecture when no config file was
-    given, else the config's `[detector]` (with `--weights` replacing its `weights`)."""
-    from alpha_n_daemon.detection.model import build_model, load_model
+    given, else the config's `[detector]` (with `--weights` replacing its `weights`). A file
+    that is not a usable checkpoint is a CommandError naming the option (or config key) and
+    the file."""
+    from alpha_n_daemon.detection.model import CheckpointError, build_model, load_model
 
+    option = "--weights" if weights is not None else "[detector] weights"
     try:
         if weights is not None and not from_config_file:
             return load_model(weights)[0]
@@ -399,8 +428,8 @@ def _model_from(cfg: _Settings, weights: str | None, from_config_file: bool) -> 
             raise CommandError("[detector] weights is not set: nothing trained to run "
                                "(give --weights FILE)")
         return build_model(dcfg)
-    except (FileNotFoundError, ValueError) as exc:
-        raise CommandError(str(exc)) from None
+    except CheckpointError as exc:
+        raise CommandError(f"{option}: {exc}") from None
 
 
 def _checkpoint_styles(path: str | Path | None) -> tuple[str, ...] | None:
@@ -445,9 +474,8 @@ def run_evaluate(args: argparse.Namespace) -> int:
     path = _path_geometry(args, cfg)
     model = _model_from(cfg, args.weights, args.config is not None)
     dcfg = model.cfg
+    # (--score-threshold was checked when parsed, [detector] score_threshold by the config)
     threshold = dcfg.score_threshold if args.score_threshold is None else args.score_threshold
-    if not 0 <= threshold <= 1:
-        raise CommandError(f"--score-threshold must be in [0, 1], got {threshold}")
     families = () if args.styles is None else _parse_families(args.styles, EVAL_STYLES,
                                                                 "--styles")
     seen = _model_styles(cfg, args.weights)
@@ -533,7 +561,8 @@ def _register_detect(dsub: argparse._SubParsersAction) -> None:
     _add_config(p)
     p.add_argument("images", nargs="+", metavar="IMAGE")
     p.add_argument("--weights", metavar="FILE", help="checkpoint (default: the configured one)")
-    p.add_argument("--score-threshold", type=float, default=None)
+    _add_score_threshold(p, "report detections scoring at least this, in [0, 1] (default: "
+                            "[detector] score_threshold)")
     p.add_argument("--out", metavar="PATH",
                    help="annotated image (one input) or folder (several inputs)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
@@ -543,8 +572,9 @@ def _register_detect(dsub: argparse._SubParsersAction) -> None:
 
 
 def run_detect(args: argparse.Namespace) -> int:
-    import cv2
-
+    """Every readable image is run and reported; each one that is not (missing, a directory,
+    not an image, a shape the detector refuses) is named on stderr with why, and in --json's
+    "errors". Any such image: exit 2 at the end, after the others' results."""
     cfg = _load_cfg(args.config)
     _set_threads(args.threads or cfg.detector.torch_threads)
     from alpha_n_daemon.detection.evaluate import (
@@ -554,15 +584,21 @@ def run_detect(args: argparse.Namespace) -> int:
     )
 
     path = _path_geometry(args, cfg)
+    if args.out:
+        _check_out(args.out, len(args.images))
     model = _model_from(cfg, args.weights, args.config is not None)
     threshold = model.cfg.score_threshold if args.score_threshold is None \
         else args.score_threshold
     camera = _camera(cfg)
     results = []
+    errors: list[dict[str, str]] = []
     for name in args.images:
-        img = cv2.imread(name, cv2.IMREAD_COLOR)
-        if img is None:
-            raise CommandError(f"{name}: cannot read image (missing or not an image)")
+        try:
+            img = _read_image(name)
+        except _BadImage as exc:
+            errors.append({"image": name, "error": str(exc)})
+            print(f"error: {name}: {exc}", file=sys.stderr)
+            continue
         t0 = time.monotonic()
         boxes, scores, labels = run_detector(model, [img], threshold)[0]
         ms = (time.monotonic() - t0) * 1000
@@ -581,15 +617,21 @@ def run_detect(args: argparse.Namespace) -> int:
             })
         results.append({"image": name, "width": w, "height": h, "detections": dets,
                         "path_blocked": decision.blocked, "ms": round(ms, 1), "_img": img})
-    written = _write_annotated(args.out, results) if args.out else []
+    # where --out puts them depends on how many were asked for, not on how many could be read
+    written = _write_annotated(args.out, results, len(args.images)) if args.out else []
+    code = exit_codes.USAGE if errors else 0
+    if errors:
+        print(f"error: {len(errors)} of {len(args.images)} images could not be run",
+              file=sys.stderr)
     if args.json:
         print(json.dumps({
             "score_threshold": threshold,
             "path": {"half_width_m": path.half_width_m, "length_m": path.length_m},
             "images": [{k: v for k, v in r.items() if k != "_img"} for r in results],
+            "errors": errors,
             "written": written,
         }))
-        return 0
+        return code
     for r in results:
         state = "BLOCKED" if r["path_blocked"] else "clear"
         print(f"{r['image']}: {len(r['detections'])} detections, path {state} ({r['ms']} ms)")
@@ -601,19 +643,68 @@ def run_detect(args: argparse.Namespace) -> int:
                   f"{'  in path' if d['in_path'] else ''}")
     for p in written:
         print(f"wrote {p}")
-    return 0
+    return code
 
 
-def _write_annotated(out: str, results: Sequence[dict[str, Any]]) -> list[str]:
-    """Draw boxes (red: in the path, green: not) and the verdict; return the paths written."""
+class _BadImage(Exception):
+    """An input of `detect` that cannot be run; the message says why (one line)."""
+
+
+def _read_image(name: str) -> np.ndarray:
+    """The BGR image; _BadImage when `detect` cannot run it: not there, a directory or other
+    non-file, unreadable, not an image OpenCV decodes, or a shape outside the detector's
+    limits (model.image_size_problem: MIN_IMAGE_SIDE, MAX_ASPECT_RATIO)."""
+    import cv2
+
+    from alpha_n_daemon.detection.model import image_size_problem
+
+    try:
+        info = os.stat(name)
+        if stat.S_ISDIR(info.st_mode):
+            raise _BadImage("cannot read image (it is a directory)")
+        if not stat.S_ISREG(info.st_mode):  # a FIFO or a device: reading it could block
+            raise _BadImage("cannot read image (not a regular file)")
+        with open(name, "rb"):  # permissions: imread would only say "not an image"
+            pass
+    except FileNotFoundError:
+        raise _BadImage("cannot read image (no such file)") from None
+    except OSError as exc:
+        raise _BadImage(f"cannot read image ({exc.strerror or exc})") from None
+    except ValueError as exc:  # a NUL byte in the name
+        raise _BadImage(f"cannot read image ({exc})") from None
+    img = cv2.imread(name, cv2.IMREAD_COLOR)
+    if img is None:
+        raise _BadImage("cannot read image (not an image file OpenCV can decode)")
+    problem = image_size_problem(img.shape[0], img.shape[1])
+    if problem is not None:
+        raise _BadImage(f"image refused ({problem})")
+    return np.asarray(img)
+
+
+def _single_out_file(out: str, n_inputs: int) -> bool:
+    """Whether --out names one annotated image (one input, an image suffix), not a folder."""
+    return n_inputs == 1 and Path(out).suffix.lower() in (".png", ".jpg", ".jpeg", ".bmp")
+
+
+def _check_out(out: str, n_inputs: int) -> None:
+    dest = Path(out)
+    if not _single_out_file(out, n_inputs) and dest.suffix and dest.exists() \
+            and not dest.is_dir():
+        raise CommandError(f"--out {dest}: several images need a folder, not a file")
+
+
+def _write_annotated(out: str, results: Sequence[dict[str, Any]], n_inputs: int) -> list[str]:
+    """Draw boxes (red: in the path, green: not) and the verdict; return the paths written.
+    `out` is a file for one input image with an image suffix, else a folder."""
     import cv2
 
     dest = Path(out)
-    if len(results) == 1 and dest.suffix.lower() in (".png", ".jpg", ".jpeg", ".bmp"):
+    if _single_out_file(out, n_inputs):
         targets = [dest]
     else:
-        if dest.suffix and dest.exists() and not dest.is_dir():
-            raise CommandError(f"--out {dest}: several images need a folder, not a file")
+        _check_out(out, n_inputs)
+        if not results:
+            return []
         dest.mkdir(parents=True, exist_ok=True)
         targets = [dest / (Path(r["image"]).stem + "_detections.png") for r in results]
     written = []

@@ -6,6 +6,7 @@ import argparse
 import asyncio
 
 from alpha_n_daemon.commands import CommandError, add_config_argument, load_config_or_exit
+from alpha_n_daemon.commands.check_config import detector_load_problems
 from alpha_n_daemon.mission_report import ReportPathError, check_report_path
 from alpha_n_daemon.runtime.devices import DeviceSetupError
 from alpha_n_daemon.runtime.logging import MissionContext, configure_logging
@@ -44,6 +45,11 @@ def _run(args: argparse.Namespace, signals: StopSignals) -> int:
             check_report_path(args.report)
         except ReportPathError as exc:
             raise CommandError(str(exc)) from None
+    # Before anything moves too: weights the detector model cannot load (the devices load
+    # them again; for the shipped model that costs a fraction of a second).
+    problems = detector_load_problems(cfg)
+    if problems:
+        raise CommandError(f"{args.config}: {problems[0]}")
     context = MissionContext()
     configure_logging(args.log_format, context, args.log_level)
     virtual = cfg.runtime.backend == "sim" and cfg.simulation.time == "virtual"

@@ -135,6 +135,19 @@ class _TorchThreads:
             cls.applied = cfg.torch_threads
 
 
+def load_configured_model(detector: DetectorConfig) -> Any:
+    """The FasterRCNN `[detector]` describes, in eval mode, built as the daemon builds it
+    (torch's threads set up first). `alpha-n run` and `check-config` call this to load-check
+    the weights before anything moves. Raises model.CheckpointError (a ValueError, with a
+    one-line message naming the file) for weights that are not a usable checkpoint."""
+    _TorchThreads.ensure(detector)
+    from alpha_n_daemon.detection.model import build_model
+
+    model = build_model(detector)
+    model.eval()
+    return model
+
+
 class LiveDetector:
     """`detect(frame) -> list[Sighting]` with a detection model and the camera model.
 
@@ -166,12 +179,13 @@ class LiveDetector:
     @classmethod
     def from_config(cls, detector: DetectorConfig, camera: CameraSection) -> LiveDetector:
         """Build the configured model (its weights if set) after applying the torch thread
-        count. Raises ValueError/FileNotFoundError for unusable weights."""
-        _TorchThreads.ensure(detector)
-        from alpha_n_daemon.detection.model import build_model
+        count (`load_configured_model`). Raises model.CheckpointError (a ValueError) for
+        unusable weights.
 
-        model = build_model(detector)
-        model.eval()
+        Frames of any size are safe to pass: the model's size rule bounds the network input
+        (model.MAX_ASPECT_RATIO), so a camera that sends a frame of some odd shape costs a
+        bounded inference, never an unbounded one."""
+        model = load_configured_model(detector)
         return cls(model, detector.classes, camera.geometry(),
                    not_obstacles=camera.not_obstacles, max_range_m=camera.max_range_m)
 

@@ -13,7 +13,12 @@ Targets: `{"boxes": float [G, 4] (x1, y1, x2, y2) in network-input pixels, "labe
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import pickle
+import re
+import stat
+import warnings
+import zipfile
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -21,6 +26,7 @@ from typing import Any
 import cv2
 import numpy as np
 import torch
+from pydantic import ValidationError
 from torch import Tensor, nn
 
 from alpha_n_daemon.detection.anchors import AnchorGenerator
@@ -42,6 +48,20 @@ from alpha_n_daemon.detection.rpn import RPNHead, assign_anchor_targets, generat
 from alpha_n_daemon.detection.vgg import VGG16Backbone
 
 CHECKPOINT_FORMAT = "alpha-n/faster-rcnn-vgg16/1"
+
+#: The size rule's bound on the network input's longer side, as a multiple of `input_size`,
+#: where `[detector] max_input_size` sets none. The rule scales the shorter side to
+#: input_size, so unbounded an image of extreme aspect ratio grows without limit: a 1 x 4000 px
+#: strip became 224 x 896,000 px (2.4 GB of input floats, then convolutions that never end).
+#: 8x is far wider than any camera frame (16:9 is 1.78; the reference design's own cap, 1000 px
+#: at a 600 px input, is 1.67), so real frames never meet it, and the largest network input
+#: (224 x 1792 px for the shipped model) costs about 6x a 4:3 frame: bounded on every path,
+#: the daemon's camera frames included.
+MAX_ASPECT_RATIO = 8.0
+#: The shorter side an image needs for the detector to accept it (`image_size_problem`): one
+#: cell of the backbone's feature map (its stride, 16 px). A smaller image holds less than a
+#: cell's worth of pixels; scaling it up to input_size only makes up what the network sees.
+MIN_IMAGE_SIDE = 16
 
 Target = dict[str, Tensor]
 
@@ -287,11 +307,29 @@ def _with_batch_index(boxes: Tensor, i: int) -> Tensor:
 
 # ---------------------------------------------------------------------- pre/post-processing
 def resize_scale(height: int, width: int, input_size: int, max_size: int | None = None) -> float:
-    """Scale that brings the shorter side to input_size, unless the longer then exceeds max_size."""
+    """Scale that brings the shorter side to input_size, unless the longer then exceeds
+    max_size (None: `input_size * MAX_ASPECT_RATIO`, so the result is bounded for any shape)."""
+    if height < 1 or width < 1:
+        raise ValueError(f"resize_scale: an image of {width}x{height} px has no pixels")
+    cap = max_size if max_size is not None else input_size * MAX_ASPECT_RATIO
     scale = input_size / min(height, width)
-    if max_size is not None and round(scale * max(height, width)) > max_size:
-        scale = max_size / max(height, width)
+    if round(scale * max(height, width)) > cap:
+        scale = cap / max(height, width)
     return scale
+
+
+def image_size_problem(height: int, width: int) -> str | None:
+    """Why the detector refuses a height x width image ("WxH px: ..."), None when it takes it:
+    the shorter side at least MIN_IMAGE_SIDE, the aspect ratio at most MAX_ASPECT_RATIO (beyond
+    it the size rule would shrink the shorter side below input_size; see those constants)."""
+    short, long = min(height, width), max(height, width)
+    reasons = []
+    if short >= 1 and long / short > MAX_ASPECT_RATIO:
+        reasons.append(f"aspect ratio {round(long / short, 1):g}:1 is beyond the detector's "
+                       f"{MAX_ASPECT_RATIO:g}:1")
+    if short < MIN_IMAGE_SIDE:
+        reasons.append(f"its shorter side is under {MIN_IMAGE_SIDE} px")
+    return f"{width}x{height} px: {' and '.join(reasons)}" if reasons else None
 
 
 def preprocess(
@@ -303,8 +341,9 @@ def preprocess(
 ) -> tuple[Tensor, float]:
     """BGR uint8 [H, W, 3] -> (normalised float [1, 3, H', W'] tensor, scale = H' / H).
 
-    The shorter side becomes input_size (aspect kept); channels stay in BGR order, the order
-    the camera driver and the reference (Caffe) model use.
+    The shorter side becomes input_size (aspect kept), the longer side at most max_size
+    (see `resize_scale`); channels stay in BGR order, the order the camera driver and the
+    reference (Caffe) model use.
     """
     img = image_bgr_uint8
     if img.dtype != np.uint8 or img.ndim != 3 or img.shape[2] != 3:
@@ -313,6 +352,8 @@ def preprocess(
             f"{img.dtype} {img.shape}"
         )
     h, w = img.shape[:2]
+    if h < 1 or w < 1:
+        raise ValueError(f"preprocess: an image of {w}x{h} px has no pixels")
     scale = resize_scale(h, w, input_size, max_size)
     new_w, new_h = max(1, round(w * scale)), max(1, round(h * scale))
     resized = cv2.resize(img, (new_w, new_h), interpolation=cv2.INTER_LINEAR)
@@ -348,21 +389,138 @@ def save_checkpoint(
     tmp.replace(path)  # a crash mid-write never leaves a half checkpoint under the real name
 
 
+class CheckpointError(ValueError):
+    """A weights file that is not a usable detector checkpoint. The message is one line: the
+    file, then why (not found, a directory, empty, no torch.save archive, corrupt, another
+    format, weights that do not fit)."""
+
+
+class CheckpointNotFoundError(CheckpointError, FileNotFoundError):
+    """No file at the checkpoint's path (a FileNotFoundError too, as it always was)."""
+
+
 def load_checkpoint(
     path: str | Path, map_location: str | torch.device = "cpu"
 ) -> tuple[FasterRCNN, DetectorConfig, dict[str, Any]]:
-    """(model in eval mode, its config, the extra dict) from a `save_checkpoint` file."""
+    """(model in eval mode, its config, the extra dict) from a `save_checkpoint` file.
+
+    Raises CheckpointError for anything else: whatever torch.load, the config's validation or
+    load_state_dict would raise (RuntimeError, UnpicklingError, EOFError, KeyError, ...) is
+    turned into one, with a one-line message naming the file."""
+    path = Path(path)
+    _check_checkpoint_file(path)
     try:
-        payload = torch.load(Path(path), map_location=map_location, weights_only=True)
-    except FileNotFoundError:
-        raise FileNotFoundError(f"detector checkpoint not found: {path}") from None
+        with warnings.catch_warnings():  # a crafted file's pickle-protocol notes: its error
+            warnings.simplefilter("ignore", UserWarning)  # (if any) is what we report
+            payload = torch.load(path, map_location=map_location, weights_only=True)
+    except PermissionError as exc:
+        raise CheckpointError(f"{path}: cannot read it ({exc.strerror})") from None
+    except pickle.UnpicklingError:
+        raise CheckpointError(f"{path}: not a detector checkpoint (it holds objects other than "
+                              "tensors and plain data, which weights-only loading refuses)"
+                              ) from None
+    except Exception as exc:  # noqa: BLE001 - whatever a damaged file makes torch.load raise
+        raise CheckpointError(f"{path}: not a detector checkpoint (truncated or corrupt: "
+                              f"{_first_sentence(exc)})") from None
     if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
-        raise ValueError(f"{path}: not a detector checkpoint (want format {CHECKPOINT_FORMAT!r})")
-    cfg = DetectorConfig.model_validate(payload["config"])
+        raise CheckpointError(
+            f"{path}: not a detector checkpoint (want format {CHECKPOINT_FORMAT!r})")
+    try:
+        cfg = DetectorConfig.model_validate(payload.get("config"))
+    except ValidationError as exc:
+        first = exc.errors()[0]
+        where = ".".join(str(p) for p in first["loc"]) or "config"
+        raise CheckpointError(f"{path}: a detector checkpoint whose own [detector] config is "
+                              f"missing or not valid ({where}: {first['msg']})") from None
+    state = payload.get("state_dict")
+    if not isinstance(state, Mapping) or not state or not all(
+            isinstance(k, str) and isinstance(v, Tensor) for k, v in state.items()):
+        raise CheckpointError(f"{path}: a detector checkpoint without its weights (state_dict)")
+    extra = payload.get("extra", {})
+    if not isinstance(extra, dict):
+        raise CheckpointError(f"{path}: a detector checkpoint whose 'extra' is not a table")
+    # Shapes first, on a model without storage: a config that describes a huge network
+    # allocates nothing before its weights are known to be that network's.
+    with torch.device("meta"):
+        expected = FasterRCNN(cfg).state_dict()
+    mismatch = _state_dict_mismatch(expected, state)
+    if mismatch:
+        raise CheckpointError(f"{path}: its weights do not fit its own [detector] config "
+                              f"({mismatch})")
     model = FasterRCNN(cfg)
-    model.load_state_dict(payload["state_dict"])
+    try:
+        model.load_state_dict(state)
+    except (RuntimeError, TypeError, ValueError) as exc:
+        raise CheckpointError(f"{path}: its weights cannot be loaded ({_first_sentence(exc)})"
+                              ) from None
     model.eval()
-    return model, cfg, payload.get("extra", {})
+    return model, cfg, extra
+
+
+def _check_checkpoint_file(path: Path) -> None:
+    """The checks torch.load makes badly or not at all: a regular, non-empty file holding
+    an intact zip archive (what torch.save writes; its CRCs are checked because torch does
+    not check them: a damaged file would load wrong weights without complaint). torch's
+    legacy non-zip format, which save_checkpoint never wrote, is refused with the rest."""
+    try:
+        info = path.stat()
+    except FileNotFoundError:
+        raise CheckpointNotFoundError(f"{path}: detector checkpoint not found") from None
+    except OSError as exc:
+        raise CheckpointError(f"{path}: cannot read it ({exc.strerror or exc})") from None
+    except ValueError as exc:  # a NUL byte in the path
+        raise CheckpointError(f"{path}: not a usable path ({exc})") from None
+    if stat.S_ISDIR(info.st_mode):
+        raise CheckpointError(f"{path}: is a directory, not a detector checkpoint")
+    if not stat.S_ISREG(info.st_mode):  # a FIFO or a device: torch.load could wait forever
+        raise CheckpointError(f"{path}: not a regular file, not a detector checkpoint")
+    if info.st_size == 0:
+        raise CheckpointError(f"{path}: empty file, not a detector checkpoint")
+    try:
+        if not zipfile.is_zipfile(path):
+            raise CheckpointError(  # (check-config's words for the same problems)
+                f"{path}: not a torch.save checkpoint (no zip archive in it: truncated, "
+                "corrupt or another kind of file)")
+        with zipfile.ZipFile(path) as archive:
+            damaged = archive.testzip()  # every member's CRC: ~1 ms per MB
+    except CheckpointError:
+        raise
+    except PermissionError as exc:
+        raise CheckpointError(f"{path}: cannot read it ({exc.strerror})") from None
+    except Exception as exc:  # noqa: BLE001 - BadZipFile, EOFError, NotImplementedError, ...
+        raise CheckpointError(f"{path}: not a detector checkpoint (corrupt archive: "
+                              f"{_first_sentence(exc)})") from None
+    if damaged is not None:
+        raise CheckpointError(f"{path}: corrupt: {damaged} in it fails its CRC check")
+
+
+def _state_dict_mismatch(expected: Mapping[str, Tensor], got: Mapping[str, Tensor]) -> str:
+    """How `got` differs from `expected` in names and shapes, briefly ("" when it fits)."""
+    missing = [k for k in expected if k not in got]
+    unexpected = [k for k in got if k not in expected]
+    wrong = [k for k in expected if k in got and tuple(got[k].shape) != tuple(expected[k].shape)]
+    parts = []
+    if missing:
+        parts.append(f"{len(missing)} missing, e.g. {missing[0]}")
+    if unexpected:
+        parts.append(f"{len(unexpected)} unexpected, e.g. {unexpected[0]}")
+    if wrong:
+        k = wrong[0]
+        parts.append(f"{len(wrong)} of the wrong shape, e.g. {k}: {list(got[k].shape)} where "
+                     f"the network has {list(expected[k].shape)}")
+    return "; ".join(parts)
+
+
+_ANSI = re.compile(r"\x1b\[[0-9;]*m")
+_ENFORCE = re.compile(r"^\[enforce fail at [^\]]*\][\s.]*")  # c10's "[enforce fail at f.cc:1] . "
+
+
+def _first_sentence(exc: BaseException, limit: int = 100) -> str:
+    """The start of an exception's message, one line (torch's run to paragraphs)."""
+    text = _ENFORCE.sub("", _ANSI.sub("", str(exc)).strip())
+    line = (text.splitlines() or [""])[0].strip()
+    line = line.split(". ")[0].rstrip(".") or type(exc).__name__
+    return line if len(line) <= limit else line[: limit - 3] + "..."
 
 
 def load_model(
@@ -396,13 +554,13 @@ def build_model(cfg: DetectorConfig) -> FasterRCNN:
     """The model `cfg` describes: its `weights` loaded if set (see `resolve_weights`),
     else freshly initialised.
 
-    Shape-defining fields must agree with the checkpoint's; the rest (thresholds, top-N)
-    come from `cfg`, so post-processing can be tuned without retraining.
+    Shape-defining fields must agree with the checkpoint's (else CheckpointError); the rest
+    (thresholds, top-N) come from `cfg`, so post-processing can be tuned without retraining.
     """
     path = resolve_weights(cfg.weights)
     if path is None:
         return FasterRCNN(cfg)
-    loaded, ckpt_cfg = load_model(path)
+    loaded, ckpt_cfg = load_model(path)  # CheckpointError for a file that is not one
     mismatched = [
         f for f in ARCHITECTURE_FIELDS if getattr(cfg, f) != getattr(ckpt_cfg, f)
     ]
@@ -411,7 +569,7 @@ def build_model(cfg: DetectorConfig) -> FasterRCNN:
             f"{f}: config {getattr(cfg, f)!r} vs checkpoint {getattr(ckpt_cfg, f)!r}"
             for f in mismatched
         )
-        raise ValueError(f"[detector] weights {cfg.weights} do not fit the config ({detail})")
+        raise CheckpointError(f"{path}: does not fit the [detector] config ({detail})")
     model = FasterRCNN(cfg)
     model.load_state_dict(loaded.state_dict())
     model.eval()
