@@ -34,7 +34,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from alpha_n_daemon.detection.config import DetectorConfig
 from alpha_n_daemon.detection.live_detector import LiveDetector
-from alpha_n_daemon.detection.synth import SyntheticDataset
+from alpha_n_daemon.detection.training.synth import SyntheticDataset
 from alpha_n_daemon.perception.camera_section import CameraSection
 from alpha_n_daemon.runtime.workers import ThreadWorker
 

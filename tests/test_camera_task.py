@@ -21,7 +21,7 @@ import pytest
 
 from alpha_n_daemon.detection.camera_model import CameraConfig, CameraModel
 from alpha_n_daemon.detection.live_detector import LiveDetector
-from alpha_n_daemon.detection.synth import Obstacle, Wall, render_view
+from alpha_n_daemon.detection.training.synth import Obstacle, Wall, render_view
 from alpha_n_daemon.drivers.base import Camera, DeviceMissingError, DriverError
 from alpha_n_daemon.drivers.opencv_camera import OpenCvCamera, classify_source
 from alpha_n_daemon.messages import PathState

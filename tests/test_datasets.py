@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from alpha_n_daemon.detection.datasets import (
+from alpha_n_daemon.detection.training.datasets import (
     DatasetError,
     Sample,
     load_coco,

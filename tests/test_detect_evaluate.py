@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from alpha_n_daemon.detection.camera_model import CameraConfig, CameraModel
-from alpha_n_daemon.detection.evaluate import (
+from alpha_n_daemon.detection.training.evaluate import (
     PathGeometry,
     binary_summary,
     box_ground_footprint,
@@ -26,7 +26,7 @@ from alpha_n_daemon.detection.evaluate import (
     two_fold_split,
     voc_ap,
 )
-from alpha_n_daemon.detection.synth import SyntheticDataset
+from alpha_n_daemon.detection.training.synth import SyntheticDataset
 
 CLASSES = ("box", "cone")
 

@@ -10,10 +10,10 @@ import pytest
 import torch
 
 from alpha_n_daemon.detection.config import DetectorConfig
-from alpha_n_daemon.detection.datasets import load_voc
 from alpha_n_daemon.detection.model import FasterRCNN, load_checkpoint
-from alpha_n_daemon.detection.synth import SyntheticDataset
-from alpha_n_daemon.detection.train import (
+from alpha_n_daemon.detection.training.datasets import load_voc
+from alpha_n_daemon.detection.training.synth import SyntheticDataset
+from alpha_n_daemon.detection.training.train import (
     EarlyStopping,
     Trainer,
     TrainOptions,

@@ -13,13 +13,13 @@ import torch
 
 from alpha_n_daemon.commands import detector as detector_cmd
 from alpha_n_daemon.detection.config import DetectorConfig
-from alpha_n_daemon.detection.evaluate import iou_matrix
 from alpha_n_daemon.detection.model import (
     FasterRCNN,
     builtin_weights_path,
     save_checkpoint,
 )
-from alpha_n_daemon.detection.synth import SyntheticDataset
+from alpha_n_daemon.detection.training.evaluate import iou_matrix
+from alpha_n_daemon.detection.training.synth import SyntheticDataset
 from tests.tiny_detector import TINY_CONFIG
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"

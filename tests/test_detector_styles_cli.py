@@ -12,9 +12,9 @@ import pytest
 
 from alpha_n_daemon.commands import detector as detector_cmd
 from alpha_n_daemon.detection.model import load_checkpoint
-from alpha_n_daemon.detection.plain_scenes import PLAIN_STYLE, PlainSceneDataset
-from alpha_n_daemon.detection.synth import SyntheticDataset
-from alpha_n_daemon.detection.synth_styles import STYLE_FAMILIES
+from alpha_n_daemon.detection.training.plain_scenes import PLAIN_STYLE, PlainSceneDataset
+from alpha_n_daemon.detection.training.synth import SyntheticDataset
+from alpha_n_daemon.detection.training.synth_styles import DEFAULT_STYLE, STYLE_FAMILIES
 from tests.tiny_detector import TINY_CONFIG
 
 # The commands set torch's global thread count: give it back as found, for the tests after.
@@ -29,7 +29,10 @@ def run_cli(capsys: pytest.CaptureFixture[str], *argv: str) -> tuple[int, str, s
 
 
 def test_cli_family_names_match_the_modules() -> None:
+    # spelled out in the command module (its parser is built for `alpha-n run` too, which
+    # must not import the generator): they must stay the generator's
     assert detector_cmd.GENERATOR_STYLES == STYLE_FAMILIES
+    assert detector_cmd.DEFAULT_STYLE == DEFAULT_STYLE
     assert detector_cmd.PLAIN_STYLE == PLAIN_STYLE
 
 

@@ -145,15 +145,15 @@ def test_from_config_builds_the_faster_rcnn_with_the_configured_threads():
 
 def test_the_daemons_path_rule_agrees_with_the_evaluations_path_decision():
     """perception.path_assessment (the daemon, on Sightings) and
-    detection.evaluate.path_blocked_decision (the ROC metric, on boxes) are one rule: in the
-    path when the obstacle's sides (on the rays through the bottom edge's ends,
+    detection.training.evaluate.path_blocked_decision (the ROC metric, on boxes) are one
+    rule: in the path when the obstacle's sides (on the rays through the bottom edge's ends,
     obstacle_depth_m behind it) reach within the half-width of the centre line, within the
     length ahead. They place the floor line half a pixel apart (evaluate uses the
     centre of the box's last pixel row, the daemon the box's bottom edge), so boxes within
     a few centimetres of the path's edges are left out of the comparison."""
     from alpha_n_daemon.detection.camera_model import CameraModel
-    from alpha_n_daemon.detection.evaluate import PathGeometry, path_blocked_decision
     from alpha_n_daemon.detection.live_detector import box_to_sighting
+    from alpha_n_daemon.detection.training.evaluate import PathGeometry, path_blocked_decision
     from alpha_n_daemon.perception.path_assessment import (
         forward_and_lateral,
         in_corridor,

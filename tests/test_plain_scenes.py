@@ -11,15 +11,15 @@ import numpy as np
 import pytest
 
 from alpha_n_daemon.detection.camera_model import CameraModel
-from alpha_n_daemon.detection.evaluate import PathGeometry, path_blocked_decision
-from alpha_n_daemon.detection.plain_scenes import (
+from alpha_n_daemon.detection.training.evaluate import PathGeometry, path_blocked_decision
+from alpha_n_daemon.detection.training.plain_scenes import (
     PlainFrame,
     PlainObstacle,
     PlainScene,
     PlainSceneDataset,
     draw_plain_scene,
 )
-from alpha_n_daemon.detection.synth import Obstacle, in_path
+from alpha_n_daemon.detection.training.synth import Obstacle, in_path
 
 PATH = PathGeometry(0.20, 3.0)  # the CLI's: robot radius 0.15 m + 0.05 m, 3 m ahead
 

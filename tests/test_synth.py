@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from alpha_n_daemon.detection.camera_model import CameraConfig, CameraModel
-from alpha_n_daemon.detection.datasets import load_voc
-from alpha_n_daemon.detection.synth import (
+from alpha_n_daemon.detection.training.datasets import load_voc
+from alpha_n_daemon.detection.training.synth import (
     Door,
     Obstacle,
     SceneStyle,

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from alpha_n_daemon.detection.camera_model import CameraModel
-from alpha_n_daemon.detection.synth import (
+from alpha_n_daemon.detection.training.synth import (
     Obstacle,
     RenderedFrame,
     SceneStyle,
@@ -21,7 +21,7 @@ from alpha_n_daemon.detection.synth import (
     Wall,
     render_view,
 )
-from alpha_n_daemon.detection.synth_styles import (
+from alpha_n_daemon.detection.training.synth_styles import (
     STYLE_FAMILIES,
     apply_style_family,
     style_families,

@@ -86,9 +86,9 @@ def _os_baseline(period_s: float, seconds: float) -> dict[str, float]:
 
 
 def run_loop_bench(cfg: AlphaNConfig, seconds: float) -> LoopBenchResult:
-    import torch
+    from alpha_n_daemon.detection.threads import set_torch_threads
 
-    torch.set_num_threads(1)  # one core for inference, one for everything else
+    set_torch_threads(1)  # one core for inference, one for everything else
     baseline = _os_baseline(1.0 / cfg.motors.speed_loop.rate_hz, seconds)
     idle = asyncio.run(_run_phase(cfg, seconds))
     stop = threading.Event()

@@ -7,7 +7,8 @@
   summary, PR and ROC PNGs (`--plots DIR`); `--json` prints the same numbers as JSON.
   `--styles flat,low_light,degraded,plain` adds the leave-one-style-out protocol: each
   style family's own held-out set, reported separately ("plain": the independent drawer
-  of detection/plain_scenes.py); `train --train-styles` picks the families trained on.
+  of detection/training/plain_scenes.py); `train --train-styles` picks the families trained
+  on.
 - `detect`: run the configured model on image files; `--out` writes annotated images. An
   image it cannot run (missing, not an image, a shape beyond model.MAX_ASPECT_RATIO or
   under model.MIN_IMAGE_SIDE) is named on stderr with why and in `--json`'s "errors"; the
@@ -44,17 +45,21 @@ from alpha_n_daemon.commands import CommandError, load_config_or_exit
 from alpha_n_daemon.config import RobotConfig
 from alpha_n_daemon.detection.camera_model import CameraConfig
 from alpha_n_daemon.detection.config import DetectorConfig
-from alpha_n_daemon.detection.synth_styles import DEFAULT_STYLE, STYLE_FAMILIES
+from alpha_n_daemon.detection.threads import set_torch_threads
 
 if TYPE_CHECKING:
-    from alpha_n_daemon.detection.datasets import UnknownPolicy
+    from alpha_n_daemon.detection.training.datasets import UnknownPolicy
 
 #: lateral margin added to the robot's radius for "in the path" (metres)
 PATH_MARGIN_M = 0.05
 DEFAULT_PATH_LENGTH_M = 3.0
-#: style families: the generator's (trainable), and for evaluation also the independent
-#: drawer's ("plain" is plain_scenes.PLAIN_STYLE; importing that would load OpenCV for --help)
-GENERATOR_STYLES: tuple[str, ...] = STYLE_FAMILIES
+#: style families: the generator's (trainable; synth_styles.STYLE_FAMILIES and
+#: DEFAULT_STYLE), and for evaluation also the independent drawer's ("plain" is
+#: plain_scenes.PLAIN_STYLE). Spelled out here, not imported: every command's parser is
+#: built for `alpha-n run` too, which must not load the generator (nor OpenCV for --help);
+#: tests/test_detector_styles_cli.py checks they agree.
+GENERATOR_STYLES: tuple[str, ...] = ("textured", "flat", "low_light", "degraded")
+DEFAULT_STYLE = "textured"
 PLAIN_STYLE = "plain"
 EVAL_STYLES: tuple[str, ...] = (*GENERATOR_STYLES, PLAIN_STYLE)
 
@@ -127,7 +132,7 @@ def _load_cfg(path: str | None) -> _Settings:
 
 
 def _path_geometry(args: argparse.Namespace, cfg: _Settings) -> Any:
-    from alpha_n_daemon.detection.evaluate import PathGeometry
+    from alpha_n_daemon.detection.training.evaluate import PathGeometry
 
     half = args.path_half_width
     if half is None:
@@ -136,16 +141,6 @@ def _path_geometry(args: argparse.Namespace, cfg: _Settings) -> Any:
         return PathGeometry(half, args.path_length)
     except ValueError as exc:
         raise CommandError(str(exc)) from None
-
-
-def _set_threads(n: int) -> None:
-    import torch
-
-    torch.set_num_threads(n)
-    try:
-        torch.set_num_interop_threads(1)
-    except RuntimeError:
-        pass
 
 
 def _camera(cfg: _Settings) -> Any:
@@ -159,8 +154,8 @@ def _synthetic(n: int, seed: int, cfg: _Settings, path: Any, classes: Sequence[s
     """Synthetic scenes of `classes` (the model's), rendered with the configured camera and
     path rectangle, so their `path_blocked` flags mean what the evaluated decision tests;
     `styles`: the generator's style families, cycled over the samples."""
-    from alpha_n_daemon.detection.synth import RENDERABLE_CLASSES, SyntheticDataset
-    from alpha_n_daemon.detection.synth_styles import style_families
+    from alpha_n_daemon.detection.training.synth import RENDERABLE_CLASSES, SyntheticDataset
+    from alpha_n_daemon.detection.training.synth_styles import style_families
 
     bad = [c for c in classes if c not in RENDERABLE_CLASSES]
     if bad:
@@ -182,7 +177,7 @@ def _family_set(family: str, n: int, seed: int, cfg: _Settings, path: Any,
     for "plain" (same camera, path rectangle and classes)."""
     if family != PLAIN_STYLE:
         return _synthetic(n, seed, cfg, path, classes, (family,))
-    from alpha_n_daemon.detection.plain_scenes import PlainSceneDataset
+    from alpha_n_daemon.detection.training.plain_scenes import PlainSceneDataset
 
     cam = _camera(cfg)
     try:
@@ -216,7 +211,7 @@ def _unknown_policy(args: argparse.Namespace) -> UnknownPolicy:
 
 def _real_samples(args: argparse.Namespace, classes: Sequence[str]) -> list[Any] | None:
     """Samples of `classes` from --voc / --coco, or None when neither was given."""
-    from alpha_n_daemon.detection.datasets import DatasetError, load_coco, load_voc
+    from alpha_n_daemon.detection.training.datasets import DatasetError, load_coco, load_voc
 
     if args.voc and args.coco:
         raise CommandError("give one of --voc and --coco, not both")
@@ -285,9 +280,9 @@ def run_train(args: argparse.Namespace) -> int:
         raise CommandError("--init-weights and --resume exclude each other: --resume "
                            "continues OUT/last.pt with its own schedule")
     cfg = _load_cfg(args.config)
-    _set_threads(args.threads or cfg.detector.torch_threads)
+    set_torch_threads(args.threads or cfg.detector.torch_threads)
     from alpha_n_daemon.detection.model import CheckpointError, FasterRCNN, load_model
-    from alpha_n_daemon.detection.train import Trainer, TrainOptions, prepare_samples
+    from alpha_n_daemon.detection.training.train import Trainer, TrainOptions, prepare_samples
 
     path = _path_geometry(args, cfg)
     initial = None
@@ -461,15 +456,15 @@ def _model_styles(cfg: _Settings, weights: str | None) -> tuple[str, ...] | None
 
 def run_evaluate(args: argparse.Namespace) -> int:
     cfg = _load_cfg(args.config)
-    _set_threads(args.threads or cfg.detector.torch_threads)
-    from alpha_n_daemon.detection.evaluate import (
+    set_torch_threads(args.threads or cfg.detector.torch_threads)
+    from alpha_n_daemon.detection.training.evaluate import (
         EvaluationReport,
         FamilyResult,
         evaluate_records,
         format_family_table,
         format_report,
     )
-    from alpha_n_daemon.detection.train import predict_records, prepare_samples
+    from alpha_n_daemon.detection.training.train import predict_records, prepare_samples
 
     path = _path_geometry(args, cfg)
     model = _model_from(cfg, args.weights, args.config is not None)
@@ -514,7 +509,7 @@ def run_evaluate(args: argparse.Namespace) -> int:
                                     rep, sec))
     plots = {}
     if args.plots:
-        from alpha_n_daemon.detection.plots import plot_pr_curves, plot_roc
+        from alpha_n_daemon.detection.training.plots import plot_pr_curves, plot_roc
 
         out = Path(args.plots)
         plots["pr_curves"] = str(plot_pr_curves(report.map_result, out / "pr_curves.png"))
@@ -576,8 +571,8 @@ def run_detect(args: argparse.Namespace) -> int:
     not an image, a shape the detector refuses) is named on stderr with why, and in --json's
     "errors". Any such image: exit 2 at the end, after the others' results."""
     cfg = _load_cfg(args.config)
-    _set_threads(args.threads or cfg.detector.torch_threads)
-    from alpha_n_daemon.detection.evaluate import (
+    set_torch_threads(args.threads or cfg.detector.torch_threads)
+    from alpha_n_daemon.detection.training.evaluate import (
         box_ground_footprint,
         path_blocked_decision,
         run_detector,

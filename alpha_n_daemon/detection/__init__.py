@@ -1,5 +1,12 @@
 """Object detection module (paper §5): Faster R-CNN with a VGG16 backbone, in PyTorch.
 
+This package is the inference side, what the robot runs: the model (`model`) and its parts
+(`anchors`, `rpn`, `head`, `roi_pool`, `boxes`, `losses`, the `vgg` backbone and its
+`caffe_sizes` rules), the `camera_model`, the `live_detector`, the `[detector]` `config`,
+the class vocabulary (`classes`) and torch's thread count (`threads`). The synthetic scene
+generator, the dataset readers, training, evaluation and plots are in `training/`, which
+nothing here imports (tests/test_detection_import_graph.py).
+
 Exports are resolved lazily (PEP 562) so that importing a torch-free submodule of this
 package, or just the config, does not pay for importing torch.
 """
@@ -20,7 +27,7 @@ _LAZY = {
     "load_checkpoint": "alpha_n_daemon.detection.model",
     "load_model": "alpha_n_daemon.detection.model",
     "build_model": "alpha_n_daemon.detection.model",
-    "apply_torch_threads": "alpha_n_daemon.detection.model",
+    "set_torch_threads": "alpha_n_daemon.detection.threads",
 }
 
 __all__ = ["DetectorConfig", *_LAZY]

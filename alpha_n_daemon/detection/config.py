@@ -20,20 +20,13 @@ import math
 from pydantic import Field, ValidationInfo, field_validator, model_validator
 
 from alpha_n_daemon.config_base import StrictModel
+from alpha_n_daemon.detection.classes import OBSTACLE_CLASSES
 
-# The shipped model's classes: the seven obstacle classes the synthetic renderer draws.
-# Doors and wall corners are left out: they are never in the path (the renderer's `in_path`
-# is always False for them), so detecting them cannot change a stop decision, and they would
-# cost the small network capacity and mAP for nothing.
-DEFAULT_CLASSES: tuple[str, ...] = (
-    "box",
-    "chair",
-    "bin",
-    "person_legs",
-    "cone",
-    "bag",
-    "table",
-)
+# The shipped model's classes: the seven obstacle classes (`classes.OBSTACLE_CLASSES`, all of
+# which the synthetic renderer draws). Doors and wall corners are left out: they are never
+# in the path (the renderer's `in_path` is always False for them), so detecting them cannot
+# change a stop decision, and they would cost the small network capacity and mAP for nothing.
+DEFAULT_CLASSES: tuple[str, ...] = OBSTACLE_CLASSES
 
 # Fields that define the network's shape: a checkpoint is only usable by a config that agrees
 # on all of them (see model.build_model).

@@ -9,7 +9,7 @@ ground distance and bearing. Per box:
 - width: the span between the floor points under the bottom edge's two ends;
 - lateral span: where the obstacle's sides are, for the path test: the box's side edges
   show its far corners, so they are taken `[camera] obstacle_depth_m` further ahead on the
-  rays through the bottom edge's ends (as `evaluate.box_ground_footprint` does);
+  rays through the bottom edge's ends (as `training.evaluate.box_ground_footprint` does);
 - all three measured from the camera lens (`Sighting`'s convention: the simulated
   ground-truth detector and the executor's stop distance use the lens, at the robot's
   front), so the camera model's reference-point results are shifted by the lens offset.
@@ -21,7 +21,7 @@ camera sees (the true base is nearer still); that floor is nearer than any sensi
 distance, so the path is reported blocked either way.
 
 Threads: `detect` runs on the detector's worker thread. Torch's thread count is set once per
-process, before the first torch operation (`apply_torch_threads`, see DESIGN pitfalls).
+process, before the first torch operation (`threads.set_torch_threads`, see DESIGN pitfalls).
 """
 
 from __future__ import annotations
@@ -38,13 +38,11 @@ import numpy as np
 import structlog
 
 from alpha_n_daemon.detection.camera_model import CameraConfig, CameraModel
-from alpha_n_daemon.detection.synth_world import CORNER_CLASS, DOOR_CLASS
+from alpha_n_daemon.detection.classes import STRUCTURE_CLASSES
+from alpha_n_daemon.detection.threads import set_torch_threads
 from alpha_n_daemon.messages import Sighting
 
 log = structlog.get_logger("detector")
-
-#: classes that are parts of the building; naming them in `not_obstacles` is never a typo
-STRUCTURE_CLASSES: tuple[str, ...] = (DOOR_CLASS, CORNER_CLASS)
 
 if TYPE_CHECKING:
     from alpha_n_daemon.detection.config import DetectorConfig
@@ -125,13 +123,9 @@ class _TorchThreads:
                     log.warning("torch_threads_spinning",
                                 detail="torch was imported before the detector: OpenMP "
                                 "threads keep their default (spinning) wait policy")
-                from alpha_n_daemon.detection.model import apply_torch_threads
-
-                apply_torch_threads(cfg)
-            else:  # a second detector config in one process (tests, benchmarks)
-                import torch
-
-                torch.set_num_threads(cfg.torch_threads)
+            # (a second detector config in one process, in tests or benchmarks, sets the
+            # intra-op count again; the inter-op pool keeps its first size)
+            set_torch_threads(cfg.torch_threads)
             cls.applied = cfg.torch_threads
 
 
@@ -158,9 +152,9 @@ class LiveDetector:
     def __init__(self, model: DetectionModel, classes: Sequence[str], camera: CameraConfig,
                  *, not_obstacles: Sequence[str] = (), max_range_m: float = 4.0,
                  clock: Callable[[], float] = time.perf_counter):
-        # A name the model does not know is harmless if it is a known part of a building (a
-        # model trained without doors); anything else is a typo that would let a class the
-        # user meant to ignore stop the robot, or the other way round.
+        # A name the model does not know is harmless if it is a known part of a building
+        # (STRUCTURE_CLASSES: a model trained without doors); anything else is a typo that
+        # would let a class the user meant to ignore stop the robot, or the other way round.
         unknown = [c for c in not_obstacles if c not in classes and c not in STRUCTURE_CLASSES]
         if unknown:
             raise ValueError(

@@ -576,19 +576,6 @@ def build_model(cfg: DetectorConfig) -> FasterRCNN:
     return model
 
 
-def apply_torch_threads(cfg: DetectorConfig) -> None:
-    """Set torch's intra-op threads (call before the first torch op, see DESIGN pitfalls).
-
-    The inter-op pool can be sized only once per process and only before it starts;
-    later calls leave it as it is.
-    """
-    torch.set_num_threads(cfg.torch_threads)
-    try:
-        torch.set_num_interop_threads(1)
-    except RuntimeError:
-        pass  # already set, or parallel work already ran: keep what the process has
-
-
 def count_parameters(model: nn.Module) -> int:
     """Number of trainable parameters."""
     return sum(p.numel() for p in model.parameters() if p.requires_grad)

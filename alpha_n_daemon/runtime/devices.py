@@ -155,6 +155,9 @@ def _sim_perception(cfg: AlphaNConfig, world: Any) -> tuple[Camera, DeviceWorker
         return (SimCamera(world), InlineWorker("camera"), GroundTruthDetector(world),
                 InlineWorker("detector", delay_s=latency))
     from alpha_n_daemon.detection.live_detector import LiveDetector
+
+    # The renderer (detection.training's synth_render) comes with this camera, and only
+    # here: the robot backend and the ground-truth simulator never import it.
     from alpha_n_daemon.drivers.sim.rendered_camera import RenderedSimCamera
 
     try:

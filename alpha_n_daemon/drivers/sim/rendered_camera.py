@@ -1,8 +1,9 @@
 """A simulated camera that renders what the robot would see in the simulated world.
 
-The same renderer as the detector's training data (`detection.synth.render_view`) draws the
-corridors of the floor map and the world's obstacles from the robot's true pose, through the
-configured camera model, so the real detector can run in a simulated mission.
+The same renderer as the detector's training data (`render_view` of
+`detection.training.synth_render`) draws the corridors of the floor map and the world's
+obstacles from the robot's true pose, through the configured camera model, so the real
+detector can run in a simulated mission.
 
 The building: every corridor is a strip `width_m` wide centred on its grid line, running
 half a width past each end node so that corridors meeting at a node overlap there; the walls
@@ -22,15 +23,15 @@ from itertools import pairwise
 import numpy as np
 
 from alpha_n_daemon.detection.camera_model import CameraConfig, CameraModel
-from alpha_n_daemon.detection.synth import (
-    OBSTACLE_CLASSES,
-    Obstacle,
-    RenderedFrame,
-    SceneStyle,
-    Wall,
-    render_view,
-)
-from alpha_n_daemon.detection.synth_world import DEFAULT_SIZES
+from alpha_n_daemon.detection.classes import OBSTACLE_CLASSES
+
+# The renderer and its scene description: the only training-side modules the simulator uses,
+# imported straight from their modules (not through `synth`, which brings in the dataset
+# readers and the random scene generator). The daemon imports this module only where it
+# builds the rendered camera (`[camera] sim_detector = "model"`, runtime/devices.py), so the
+# robot backend, and the simulator with its ground-truth detector, never load the renderer.
+from alpha_n_daemon.detection.training.synth_render import RenderedFrame, render_view
+from alpha_n_daemon.detection.training.synth_world import DEFAULT_SIZES, Obstacle, SceneStyle, Wall
 from alpha_n_daemon.drivers.base import Camera
 from alpha_n_daemon.drivers.sim.world import SimObstacleState, SimWorld
 from alpha_n_daemon.planning.floor_map import FloorMap

@@ -34,13 +34,14 @@ import cv2
 import numpy as np
 
 from alpha_n_daemon.detection.camera_model import CameraModel
-from alpha_n_daemon.detection.datasets import Sample
-from alpha_n_daemon.detection.synth_geometry import (
+from alpha_n_daemon.detection.classes import OBSTACLE_CLASSES
+from alpha_n_daemon.detection.training.datasets import Sample
+from alpha_n_daemon.detection.training.synth_geometry import (
     convex_overlap,
     path_rect,
     point_polygon_distance,
 )
-from alpha_n_daemon.detection.synth_world import BGR, OBSTACLE_CLASSES
+from alpha_n_daemon.detection.training.synth_world import BGR
 
 PlainKind = Literal["box", "cylinder", "legs"]
 PLAIN_KINDS: tuple[PlainKind, ...] = get_args(PlainKind)

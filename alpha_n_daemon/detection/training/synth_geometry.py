@@ -12,7 +12,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from alpha_n_daemon.detection.synth_world import Obstacle
+from alpha_n_daemon.detection.training.synth_world import Obstacle
 
 NEAR_M = 0.03  # near clipping plane (camera Z), metres
 FIXED_SHIFT = 4  # fixed-point bits for cv2 polygon vertices (1/16 px)

@@ -24,20 +24,18 @@ import cv2
 import numpy as np
 
 from alpha_n_daemon.detection.camera_model import CameraModel, Pose2D
-from alpha_n_daemon.detection.datasets import Sample, write_voc_xml
-from alpha_n_daemon.detection.synth_geometry import distance_to, in_path
-from alpha_n_daemon.detection.synth_render import RenderedFrame, render_view
-from alpha_n_daemon.detection.synth_scenes import random_scene, random_style
-from alpha_n_daemon.detection.synth_styles import (
+from alpha_n_daemon.detection.classes import CORNER_CLASS, DOOR_CLASS, OBSTACLE_CLASSES
+from alpha_n_daemon.detection.training.datasets import Sample, write_voc_xml
+from alpha_n_daemon.detection.training.synth_geometry import distance_to, in_path
+from alpha_n_daemon.detection.training.synth_render import RenderedFrame, render_view
+from alpha_n_daemon.detection.training.synth_scenes import random_scene, random_style
+from alpha_n_daemon.detection.training.synth_styles import (
     DEFAULT_STYLE,
     STYLE_FAMILIES,
     StyleFamily,
     style_families,
 )
-from alpha_n_daemon.detection.synth_world import (
-    CORNER_CLASS,
-    DOOR_CLASS,
-    OBSTACLE_CLASSES,
+from alpha_n_daemon.detection.training.synth_world import (
     RENDERABLE_CLASSES,
     Door,
     Obstacle,

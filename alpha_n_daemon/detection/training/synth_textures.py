@@ -14,7 +14,7 @@ from functools import lru_cache
 import cv2
 import numpy as np
 
-from alpha_n_daemon.detection.synth_world import SceneStyle
+from alpha_n_daemon.detection.training.synth_world import SceneStyle
 
 
 @dataclass(frozen=True)

@@ -19,10 +19,10 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from numpy.typing import ArrayLike  # noqa: E402
 
-from alpha_n_daemon.detection.evaluate import MapResult, roc_curve  # noqa: E402
+from alpha_n_daemon.detection.training.evaluate import MapResult, roc_curve  # noqa: E402
 
 if TYPE_CHECKING:
-    from alpha_n_daemon.detection.train import EpochStats
+    from alpha_n_daemon.detection.training.train import EpochStats
 
 
 def _save(fig: plt.Figure, path: str | Path) -> Path:

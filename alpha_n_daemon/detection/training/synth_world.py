@@ -12,16 +12,15 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+# The class vocabulary is the detector's (`detection.classes`, the inference side); the
+# generator draws it: the obstacles of OBSTACLE_CLASSES (see synth_meshes for their
+# geometry), and doors and wall corners (DOOR_CLASS, CORNER_CLASS), parts of walls.
+from alpha_n_daemon.detection.classes import KNOWN_CLASSES, OBSTACLE_CLASSES
+
 BGR = tuple[int, int, int]
 
-#: Obstacle classes the renderer can build (see synth_meshes for their geometry).
-OBSTACLE_CLASSES: tuple[str, ...] = ("box", "chair", "bin", "person_legs", "cone", "bag", "table")
-#: Extra annotatable classes, parts of walls rather than obstacles: doors, and the places
-#: where two walls meet at an angle (the box covers 20 cm of each wall next to the corner).
-DOOR_CLASS = "door"
-CORNER_CLASS = "wall_corner"
-#: Everything `render_view` can put a box around.
-RENDERABLE_CLASSES: tuple[str, ...] = (*OBSTACLE_CLASSES, DOOR_CLASS, CORNER_CLASS)
+#: Everything `render_view` can put a box around: every class the detector knows.
+RENDERABLE_CLASSES: tuple[str, ...] = KNOWN_CLASSES
 
 #: Default (length, width, height) per class: length along the obstacle's yaw, width across.
 DEFAULT_SIZES: dict[str, tuple[float, float, float]] = {

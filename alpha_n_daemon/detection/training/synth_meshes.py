@@ -18,7 +18,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from alpha_n_daemon.detection.synth_world import BGR, Obstacle
+from alpha_n_daemon.detection.training.synth_world import BGR, Obstacle
 
 Colour = tuple[float, float, float]
 

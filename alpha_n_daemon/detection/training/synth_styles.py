@@ -27,7 +27,7 @@ from typing import Literal, get_args
 
 import numpy as np
 
-from alpha_n_daemon.detection.synth_world import BGR, Door, Obstacle, SceneStyle, Wall
+from alpha_n_daemon.detection.training.synth_world import BGR, Door, Obstacle, SceneStyle, Wall
 
 StyleFamily = Literal["textured", "flat", "low_light", "degraded"]
 #: Every family the generator knows, the default first.

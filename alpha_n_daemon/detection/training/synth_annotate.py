@@ -14,11 +14,12 @@ from typing import TYPE_CHECKING
 import cv2
 import numpy as np
 
-from alpha_n_daemon.detection.synth_geometry import FIXED_ONE, FIXED_SHIFT, clip_box
-from alpha_n_daemon.detection.synth_world import CORNER_CLASS, Wall
+from alpha_n_daemon.detection.classes import CORNER_CLASS
+from alpha_n_daemon.detection.training.synth_geometry import FIXED_ONE, FIXED_SHIFT, clip_box
+from alpha_n_daemon.detection.training.synth_world import Wall
 
 if TYPE_CHECKING:
-    from alpha_n_daemon.detection.synth_render import Canvas
+    from alpha_n_daemon.detection.training.synth_render import Canvas
 
 
 @dataclass

@@ -43,7 +43,8 @@ import cv2
 import numpy as np
 
 from alpha_n_daemon.detection.camera_model import CameraConfig, CameraModel
-from alpha_n_daemon.detection.synth_annotate import (
+from alpha_n_daemon.detection.classes import CORNER_CLASS, DOOR_CLASS
+from alpha_n_daemon.detection.training.synth_annotate import (
     Drawn,
     Row,
     assign_ids,
@@ -54,7 +55,7 @@ from alpha_n_daemon.detection.synth_annotate import (
     is_difficult,
     wall_corners,
 )
-from alpha_n_daemon.detection.synth_geometry import (
+from alpha_n_daemon.detection.training.synth_geometry import (
     FIXED_ONE,
     FIXED_SHIFT,
     NEAR_M,
@@ -69,8 +70,8 @@ from alpha_n_daemon.detection.synth_geometry import (
     ray_distance,
     to_robot,
 )
-from alpha_n_daemon.detection.synth_meshes import Mesh, build_mesh
-from alpha_n_daemon.detection.synth_textures import (
+from alpha_n_daemon.detection.training.synth_meshes import Mesh, build_mesh
+from alpha_n_daemon.detection.training.synth_textures import (
     FLOOR_LEVELS,
     floor_texture,
     gamma_lut,
@@ -78,13 +79,7 @@ from alpha_n_daemon.detection.synth_textures import (
     motion_blur_kernel,
     noise_bank,
 )
-from alpha_n_daemon.detection.synth_world import (
-    CORNER_CLASS,
-    DOOR_CLASS,
-    Obstacle,
-    SceneStyle,
-    Wall,
-)
+from alpha_n_daemon.detection.training.synth_world import Obstacle, SceneStyle, Wall
 
 
 @dataclass(frozen=True, eq=False)

@@ -18,11 +18,15 @@ from typing import TypeVar
 import numpy as np
 
 from alpha_n_daemon.detection.camera_model import CameraModel, Pose2D
-from alpha_n_daemon.detection.synth_geometry import distance_to, in_path
-from alpha_n_daemon.detection.synth_styles import DEFAULT_STYLE, StyleFamily, apply_style_family
-from alpha_n_daemon.detection.synth_world import (
+from alpha_n_daemon.detection.classes import OBSTACLE_CLASSES
+from alpha_n_daemon.detection.training.synth_geometry import distance_to, in_path
+from alpha_n_daemon.detection.training.synth_styles import (
+    DEFAULT_STYLE,
+    StyleFamily,
+    apply_style_family,
+)
+from alpha_n_daemon.detection.training.synth_world import (
     BGR,
-    OBSTACLE_CLASSES,
     RENDERABLE_CLASSES,
     Door,
     Obstacle,

@@ -42,8 +42,9 @@ from torch import Tensor, nn
 
 from alpha_n_daemon.detection.camera_model import CameraModel
 from alpha_n_daemon.detection.config import ARCHITECTURE_FIELDS, DetectorConfig
-from alpha_n_daemon.detection.datasets import Sample
-from alpha_n_daemon.detection.evaluate import (
+from alpha_n_daemon.detection.model import CHECKPOINT_FORMAT, FasterRCNN, save_checkpoint
+from alpha_n_daemon.detection.training.datasets import Sample
+from alpha_n_daemon.detection.training.evaluate import (
     ImageRecord,
     PathGeometry,
     binary_summary,
@@ -51,7 +52,6 @@ from alpha_n_daemon.detection.evaluate import (
     make_record,
     path_scores,
 )
-from alpha_n_daemon.detection.model import CHECKPOINT_FORMAT, FasterRCNN, save_checkpoint
 
 TRAIN_STATE_KEY = "train_state"
 Monitor = Literal["map50", "accuracy"]
@@ -597,7 +597,7 @@ class Trainer:
         )
 
     def _plot(self) -> None:
-        from alpha_n_daemon.detection.plots import plot_training_curves
+        from alpha_n_daemon.detection.training.plots import plot_training_curves
 
         plot_training_curves(self.history, self.curve_path)
 
