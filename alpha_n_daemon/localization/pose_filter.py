@@ -349,6 +349,12 @@ class PoseFilter:
         R = np.array([[self.gyro.noise_density ** 2 / total_dt]])
         nu = np.array([total_angle / total_dt - self.x[BG]])
         S = H @ self.P @ H.T + R
+        if float(nu[0] ** 2 / S[0, 0]) > self.cfg.gate_chi2:
+            # the robot was turning after all: the gyro sample paired with the first still
+            # wheel reading can still hold a turn's end (at 1.5 rad/s, 20 ms of it is 1.7
+            # degrees), or the robot was pushed. Taken as a bias, it bent every heading after
+            # it (a 0.1 deg/s bias error believed to 0.007)
+            return
         K = self.P @ H.T / S[0, 0]
         IKH = np.eye(N_STATE) - K @ H
         self.P = IKH @ self.P @ IKH.T + K @ R @ K.T
