@@ -30,6 +30,7 @@ def build_parser() -> argparse.ArgumentParser:
         motors,
         plan,
         plot,
+        report,
         run,
         tag,
     )
@@ -39,7 +40,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version=f"alpha-n {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for module in (run, check_config, plan, plot, motors, tag, detector, bench, experiment):
+    for module in (run, report, check_config, plan, plot, motors, tag, detector, bench, experiment):
         module.register(sub)
     return parser
 

@@ -28,7 +28,15 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    TypeAdapter,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
 from pydantic.fields import FieldInfo
 
 from alpha_n_daemon.config_base import StrictModel
@@ -76,10 +84,32 @@ class RuntimeConfig(StrictModel):
     replan_after_blocked_s: float = Field(default=15.0, gt=0, le=DAY_S)
     #: no route left: wait this long, look again, then fail the mission
     no_route_wait_s: float = Field(default=30.0, ge=0, le=DAY_S)
+    #: `alpha-n run` keeps the mission journal (SQLite: every mission and transition, as it
+    #: happens; `alpha-n report` reads it) in `state_dir`; false: none
+    journal: bool = True
+    #: where the journal lives (`~` expanded, a relative path from the working directory).
+    #: Default: $STATE_DIRECTORY (systemd's StateDirectory=, /var/lib/alpha-n) when set,
+    #: else /var/lib/alpha-n on the robot backend, else $XDG_STATE_HOME/alpha-n
+    #: (~/.local/state/alpha-n)
+    state_dir: str | None = Field(default=None, min_length=1, max_length=4096)
+
+    @field_validator("state_dir")
+    @classmethod
+    def _a_usable_path(cls, v: str | None) -> str | None:
+        if v is not None and (not v.strip() or "\0" in v):
+            raise ValueError("must name a directory (not blank, no NUL byte)")
+        return v
 
     @property
     def exits_when_done(self) -> bool:
         return self.backend == "sim" if self.exit_when_done is None else self.exit_when_done
+
+    @property
+    def journal_file(self) -> Path | None:
+        """The journal's file (None: `journal = false`)."""
+        from alpha_n_daemon.runtime.journal import journal_path
+
+        return journal_path(self.state_dir, self.backend) if self.journal else None
 
 
 class RobotConfig(StrictModel):

@@ -35,7 +35,9 @@ class LoopBenchResult:
     inference_ms: float
 
 
-async def _run_phase(cfg: AlphaNConfig, seconds: float) -> dict[str, float]:
+async def speed_loop_phase(cfg: AlphaNConfig, seconds: float) -> dict[str, float]:
+    """The speed loop on the simulated motors for `seconds` of this (real-time) loop, fed
+    fresh commands as a live executor would; its period-error summary (PeriodStats)."""
     loop = asyncio.get_running_loop()
     devices = build_devices(cfg, FloorMap.from_config(cfg.map), loop)
     bus = Bus()
@@ -90,13 +92,13 @@ def run_loop_bench(cfg: AlphaNConfig, seconds: float) -> LoopBenchResult:
 
     set_torch_threads(1)  # one core for inference, one for everything else
     baseline = _os_baseline(1.0 / cfg.motors.speed_loop.rate_hz, seconds)
-    idle = asyncio.run(_run_phase(cfg, seconds))
+    idle = asyncio.run(speed_loop_phase(cfg, seconds))
     stop = threading.Event()
     times: list[float] = []
     worker = threading.Thread(target=_busy_detector, args=(stop, times), daemon=True)
     worker.start()
     try:
-        busy = asyncio.run(_run_phase(cfg, seconds))
+        busy = asyncio.run(speed_loop_phase(cfg, seconds))
     finally:
         stop.set()
         worker.join()

@@ -1,14 +1,22 @@
-"""`alpha-n run`: the daemon. Performs the configured missions (in simulation by default)."""
+"""`alpha-n run`: the daemon. Performs the configured missions (in simulation by default).
+
+Before anything moves: the config, the report's path and the detector's weights are
+checked, then the mission journal is opened (`[runtime] journal`, in `state_dir`): a journal
+that is damaged, from a newer alpha-n or in use by another daemon is a one-line error, exit
+2. The daemon closes the journal on its way out.
+"""
 
 from __future__ import annotations
 
 import argparse
 import asyncio
+import os
 
 from alpha_n_daemon.commands import CommandError, add_config_argument, load_config_or_exit
 from alpha_n_daemon.commands.check_config import detector_load_problems
 from alpha_n_daemon.mission_report import ReportPathError, check_report_path
 from alpha_n_daemon.runtime.devices import DeviceSetupError
+from alpha_n_daemon.runtime.journal import Journal, JournalError
 from alpha_n_daemon.runtime.logging import MissionContext, configure_logging
 from alpha_n_daemon.runtime.supervisor import Daemon, StopSignals
 from alpha_n_daemon.runtime.virtual_time import VirtualTimeLoop
@@ -53,9 +61,19 @@ def _run(args: argparse.Namespace, signals: StopSignals) -> int:
     context = MissionContext()
     configure_logging(args.log_format, context, args.log_level)
     virtual = cfg.runtime.backend == "sim" and cfg.simulation.time == "virtual"
-    daemon = Daemon(cfg, args.report, context, signals=signals)
+    journal = None
+    if cfg.runtime.journal_file is not None:
+        try:
+            journal = Journal.open(cfg.runtime.journal_file,
+                                   config=os.path.abspath(args.config))
+        except JournalError as exc:
+            raise CommandError(str(exc)) from None
     try:
+        daemon = Daemon(cfg, args.report, context, signals=signals, journal=journal)
         with asyncio.Runner(loop_factory=VirtualTimeLoop if virtual else None) as runner:
             return runner.run(daemon.run())
     except DeviceSetupError as exc:
         raise CommandError(str(exc)) from None
+    finally:
+        if journal is not None:
+            journal.close(cfg.runtime.shutdown_stage_timeout_s)  # (done already if it ran)

@@ -7,14 +7,18 @@ the daemon shuts down in order:
   1. the TaskGroup cancels every task (each task's own `finally` runs; the speed loop's
      stops the motors once more);
   2. the motors are stopped once more and the mission report is written (partial missions
-     included: nothing is lost);
+     included: nothing is lost); the journal, when there is one, gets the same run-level
+     figures the report gets;
   3. each device is closed through its worker, with a time limit per stage, in the reverse
      of the order it was opened (gyro, detector, camera, RFID, then the motors); a device
      that does not close in time is named in the log; each worker is shut down right after
-     its device is closed.
+     its device is closed;
+  4. the journal (runtime/journal.py) records the exit status and is flushed and closed,
+     within the stage's time limit: the only time the loop waits on its disk.
 
-Steps 2 and 3 are one `AsyncExitStack`: each device (and its worker) is pushed on it as
-soon as the factory hands it over, and step 2 is pushed after them all, so it runs first.
+Steps 2 to 4 are one `AsyncExitStack`: the journal is pushed on it first, each device (and
+its worker) as soon as the factory hands it over, and step 2 after them all, so it runs
+first.
 That holds on every way out: a normal end, a fault, a signal, or an exception while the
 daemon is still starting (after some devices were opened). A factory that fails half-way
 closes what it had opened itself (build_robot_devices: last opened, first closed).
@@ -27,10 +31,10 @@ does that first thing) until the process exits. While the daemon runs, each one 
 shutdown one changes nothing: the exit status stays the one logged in `daemon_stopped`.
 
 Exit codes (exit_codes.py): 1 on a fault (a task failed, a stop of the motors failed, the
-final report could not be written); otherwise 0 when asked to stop (a signal: a service
-stopped by systemd is not a failed unit, whatever its missions did; they are in the
-report), 0 when the missions ended and every one completed, 6 when the missions ended and
-one of them failed.
+final report could not be written, the journal lost records); otherwise 0 when asked to
+stop (a signal: a service stopped by systemd is not a failed unit, whatever its missions
+did; they are in the report), 0 when the missions ended and every one completed, 6 when
+the missions ended and one of them failed.
 """
 
 from __future__ import annotations
@@ -55,6 +59,7 @@ from alpha_n_daemon.mission_report import embedded_map, write_report
 from alpha_n_daemon.planning import FloorMap
 from alpha_n_daemon.runtime.bus import Bus
 from alpha_n_daemon.runtime.devices import Devices, build_devices, metres_per_count, start_pose
+from alpha_n_daemon.runtime.journal import Journal
 from alpha_n_daemon.runtime.logging import MissionContext
 from alpha_n_daemon.runtime.notify import SystemdNotifier
 from alpha_n_daemon.runtime.workers import DeviceWorker
@@ -175,9 +180,12 @@ class Daemon:
     def __init__(self, cfg: AlphaNConfig, report_path: str | Path | None = None,
                  context: MissionContext | None = None,
                  devices_factory: Callable[..., Devices] = build_devices,
-                 signals: StopSignals | None = None):
+                 signals: StopSignals | None = None, journal: Journal | None = None):
         self.cfg = cfg
         self.report_path = report_path
+        #: the mission journal (opened by `alpha-n run`); the daemon closes it. None: none
+        #: (the tests' and the experiments' in-process daemons)
+        self.journal = journal
         self.context = context or MissionContext()
         self.devices_factory = devices_factory
         self.notifier = SystemdNotifier()
@@ -191,7 +199,8 @@ class Daemon:
         self.signals = signals
         self._stop = asyncio.Event()
         self._stop_reason = ""
-        self._fault = False  # a task failed, a motor stop failed, the final report was lost
+        self._fault = False  # a task failed, a motor stop failed, the final report or
+        #                      journal records were lost
         self._missions_failed = False
         self._tasks_started = False  # an error before this is a start-up failure
         self.exit_code = exit_codes.OK
@@ -235,6 +244,9 @@ class Daemon:
         stopping_pushed = False
         try:
             async with contextlib.AsyncExitStack() as stack:
+                if self.journal is not None:  # closed last, after every device
+                    stack.callback(self._close_journal, self.journal)
+                    self.journal.run_extra(self._report_extra())  # the map, from the start
                 devices = None
                 if not signals.received:  # else: during `alpha-n run`'s start-up, build nothing
                     # A signal while the drivers are built is recorded and acted on below:
@@ -330,7 +342,8 @@ class Daemon:
             from alpha_n_daemon.drivers.sim.observer import SimMissionObserver
 
             observer = SimMissionObserver(devices.world, self.bus.pose)
-        self.executor = PathExecutor(cfg, self.map, self.bus, self.context, observer)
+        self.executor = PathExecutor(cfg, self.map, self.bus, self.context, observer,
+                                     self.journal)
         gyro_tasks: list[tuple[str, Callable[[], Awaitable[object]], bool]] = []
         if devices.gyro is not None and devices.gyro_worker is not None:
             integrator = GyroIntegrator(devices.gyro, devices.gyro_worker, cfg.imu.rate_hz,
@@ -424,15 +437,30 @@ class Daemon:
         else:
             log.info("driver_closed", driver=name)
 
+    def _close_journal(self, journal: Journal) -> None:
+        """The last step out: the exit status, then flush and close (blocking the loop, up
+        to the stage's time limit: nothing else runs by now). Records it could not write
+        are a fault, as a lost report is."""
+        journal.run_exit(self._final_exit_code())
+        if not journal.close(self.cfg.runtime.shutdown_stage_timeout_s):
+            self._fault = True
+
     def _write_report(self, final: bool) -> bool:
         """Write the report (if one was asked for). A failure is logged, never raised: the
         drivers must still be closed. Only the final write's failure is a fault (an earlier
-        one is retried at shutdown)."""
+        one is retried at shutdown). The final one's run-level figures go to the journal
+        too: `alpha-n report` rebuilds the same report from it."""
+        journal = self.journal if final else None
+        if self.report_path is None and journal is None:
+            return True
+        extra = self._report_extra()
+        if journal is not None:
+            journal.run_finished(extra)
         if self.report_path is None:
             return True
         try:
             write_report(self.report_path, self.executor.results if self.executor else [],
-                         self._report_extra())
+                         extra)
         except Exception as exc:  # noqa: BLE001 - the drivers must still be closed
             reason = exc.strerror if isinstance(exc, OSError) and exc.strerror else exc
             log.error("report_write_failed", path=str(self.report_path), final=final,
