@@ -181,3 +181,31 @@ def test_options_are_validated() -> None:
         TrainOptions(lr=0)
     with pytest.raises(ValueError, match="monitor"):
         TrainOptions(monitor="loss")  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize("damage", ["truncated", "empty", "random", "model only"])
+def test_resuming_from_a_damaged_last_pt_is_one_clear_error(
+        data: tuple[list, list], tmp_path: Path, damage: str) -> None:
+    from alpha_n_daemon.detection.model import CheckpointError, save_checkpoint
+
+    train, val = data
+    out = tmp_path / "run"
+    first = Trainer(FasterRCNN(tiny_cfg()), train, val, quick_options(epochs=1), out,
+                    progress=False, log=lambda _: None)
+    first.run()
+    last = out / "last.pt"
+    whole = last.read_bytes()
+    if damage == "truncated":
+        last.write_bytes(whole[: len(whole) // 2])
+    elif damage == "empty":
+        last.write_bytes(b"")
+    elif damage == "random":
+        last.write_bytes(np.random.default_rng(0).bytes(4096))
+    else:  # a model checkpoint, not a training one
+        save_checkpoint(last, FasterRCNN(tiny_cfg()), tiny_cfg())
+    again = Trainer(FasterRCNN(tiny_cfg()), train, val, quick_options(epochs=2), out,
+                    progress=False, log=lambda _: None)
+    with pytest.raises(CheckpointError) as caught:
+        again.run(resume=True)
+    message = str(caught.value)
+    assert str(last) in message and "\n" not in message

@@ -408,23 +408,7 @@ def load_checkpoint(
     load_state_dict would raise (RuntimeError, UnpicklingError, EOFError, KeyError, ...) is
     turned into one, with a one-line message naming the file."""
     path = Path(path)
-    _check_checkpoint_file(path)
-    try:
-        with warnings.catch_warnings():  # a crafted file's pickle-protocol notes: its error
-            warnings.simplefilter("ignore", UserWarning)  # (if any) is what we report
-            payload = torch.load(path, map_location=map_location, weights_only=True)
-    except PermissionError as exc:
-        raise CheckpointError(f"{path}: cannot read it ({exc.strerror})") from None
-    except pickle.UnpicklingError:
-        raise CheckpointError(f"{path}: not a detector checkpoint (it holds objects other than "
-                              "tensors and plain data, which weights-only loading refuses)"
-                              ) from None
-    except Exception as exc:  # noqa: BLE001 - whatever a damaged file makes torch.load raise
-        raise CheckpointError(f"{path}: not a detector checkpoint (truncated or corrupt: "
-                              f"{_first_sentence(exc)})") from None
-    if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
-        raise CheckpointError(
-            f"{path}: not a detector checkpoint (want format {CHECKPOINT_FORMAT!r})")
+    payload = read_checkpoint_payload(path, map_location)
     try:
         cfg = DetectorConfig.model_validate(payload.get("config"))
     except ValidationError as exc:
@@ -455,6 +439,32 @@ def load_checkpoint(
                               ) from None
     model.eval()
     return model, cfg, extra
+
+
+def read_checkpoint_payload(path: str | Path,
+                            map_location: str | torch.device = "cpu") -> dict[str, Any]:
+    """The dict a `save_checkpoint` (or a trainer's `last.pt`) file holds, its format
+    checked. Raises CheckpointError (one line naming the file) for a missing, empty,
+    truncated, corrupt or foreign file: whatever torch.load would raise for it."""
+    path = Path(path)
+    _check_checkpoint_file(path)
+    try:
+        with warnings.catch_warnings():  # a crafted file's pickle-protocol notes: its error
+            warnings.simplefilter("ignore", UserWarning)  # (if any) is what we report
+            payload = torch.load(path, map_location=map_location, weights_only=True)
+    except PermissionError as exc:
+        raise CheckpointError(f"{path}: cannot read it ({exc.strerror})") from None
+    except pickle.UnpicklingError:
+        raise CheckpointError(f"{path}: not a detector checkpoint (it holds objects other than "
+                              "tensors and plain data, which weights-only loading refuses)"
+                              ) from None
+    except Exception as exc:  # noqa: BLE001 - whatever a damaged file makes torch.load raise
+        raise CheckpointError(f"{path}: not a detector checkpoint (truncated or corrupt: "
+                              f"{_first_sentence(exc)})") from None
+    if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
+        raise CheckpointError(
+            f"{path}: not a detector checkpoint (want format {CHECKPOINT_FORMAT!r})")
+    return payload
 
 
 def _check_checkpoint_file(path: Path) -> None:

@@ -38,11 +38,18 @@ from typing import Any, Literal
 import cv2
 import numpy as np
 import torch
+from pydantic import ValidationError
 from torch import Tensor, nn
 
 from alpha_n_daemon.detection.camera_model import CameraModel
 from alpha_n_daemon.detection.config import ARCHITECTURE_FIELDS, DetectorConfig
-from alpha_n_daemon.detection.model import CHECKPOINT_FORMAT, FasterRCNN, save_checkpoint
+from alpha_n_daemon.detection.model import (
+    CHECKPOINT_FORMAT,
+    CheckpointError,
+    FasterRCNN,
+    read_checkpoint_payload,
+    save_checkpoint,
+)
 from alpha_n_daemon.detection.training.datasets import Sample
 from alpha_n_daemon.detection.training.evaluate import (
     ImageRecord,
@@ -458,24 +465,35 @@ class Trainer:
     def load_state(self, path: str | Path | None = None) -> None:
         """Resume from `last.pt` (or `path`): model, optimizer, schedule, history, RNG."""
         path = Path(path) if path is not None else self.last_path
-        payload = torch.load(path, map_location="cpu", weights_only=True)
-        if payload.get("format") != CHECKPOINT_FORMAT or TRAIN_STATE_KEY not in payload:
-            raise ValueError(f"{path}: not a training checkpoint (no {TRAIN_STATE_KEY!r})")
-        saved = DetectorConfig.model_validate(payload["config"])
+        payload = read_checkpoint_payload(path)  # CheckpointError for a damaged file
+        if TRAIN_STATE_KEY not in payload:
+            raise CheckpointError(f"{path}: not a training checkpoint (no {TRAIN_STATE_KEY!r})")
+        try:
+            saved = DetectorConfig.model_validate(payload["config"])
+        except (KeyError, ValidationError):
+            raise CheckpointError(f"{path}: a training checkpoint without a valid [detector] "
+                                  "config") from None
         bad = [f for f in ARCHITECTURE_FIELDS if getattr(saved, f) != getattr(self.cfg, f)]
         if bad:
-            raise ValueError(f"{path}: checkpoint architecture differs from the model's in {bad}")
-        st = payload[TRAIN_STATE_KEY]
-        self.model.load_state_dict(payload["state_dict"])
-        self.optimizer.load_state_dict(st["optimizer"])
-        self.scheduler.load_state_dict(st["scheduler"])
-        self.stopper.load_state_dict(st["stopper"])
-        names = {f.name for f in fields(EpochStats)}
-        self.history = [EpochStats(**{k: v for k, v in h.items() if k in names})
-                        for h in st["history"]]
-        self.epoch = int(st["epoch"])
-        self.global_step = int(st["global_step"])
-        torch.set_rng_state(st["torch_rng"])
+            raise CheckpointError(
+                f"{path}: checkpoint architecture differs from the model's in {bad}")
+        try:
+            st = payload[TRAIN_STATE_KEY]
+            self.model.load_state_dict(payload["state_dict"])
+            self.optimizer.load_state_dict(st["optimizer"])
+            self.scheduler.load_state_dict(st["scheduler"])
+            self.stopper.load_state_dict(st["stopper"])
+            names = {f.name for f in fields(EpochStats)}
+            self.history = [EpochStats(**{k: v for k, v in h.items() if k in names})
+                            for h in st["history"]]
+            self.epoch = int(st["epoch"])
+            self.global_step = int(st["global_step"])
+            torch.set_rng_state(st["torch_rng"])
+        except (KeyError, TypeError, ValueError, RuntimeError, AttributeError) as exc:
+            # a training state of another shape (an older version, a hand-edited file)
+            raise CheckpointError(f"{path}: its training state cannot be restored "
+                                  f"({type(exc).__name__}: {str(exc).splitlines()[0][:120]})"
+                                  ) from None
 
     def _save_best(self, stats: EpochStats) -> None:
         self.out_dir.mkdir(parents=True, exist_ok=True)
