@@ -140,15 +140,21 @@ class PoseHypotheses:
     def _antenna_view(self, h: Hypothesis) -> tuple[np.ndarray, float, float]:
         """Every tag's distance from this hypothesis's antenna; its position's sigma, in
         the largest direction and across the way (what a miss says)."""
-        f = h.filter
-        x, y, theta = float(f.x[0]), float(f.x[1]), float(f.x[2])
-        ax, ay = x + self.offset * math.cos(theta), y + self.offset * math.sin(theta)
-        P = f.P[:2, :2]
-        sigma = math.sqrt(max(float(np.linalg.eigvalsh(P)[-1]), 1e-12))
-        n = np.array([-math.sin(theta), math.cos(theta)])
-        sigma_across = math.sqrt(max(float(n @ P @ n), 1e-12))
+        ax, ay, _, sigma_across = self._antenna_frame(h)
+        sigma = math.sqrt(max(float(np.linalg.eigvalsh(h.filter.P[:2, :2])[-1]), 1e-12))
         dist = np.hypot(self.tag_xy[:, 0] - ax, self.tag_xy[:, 1] - ay)
         return dist, sigma, sigma_across
+
+    def _antenna_frame(self, h: Hypothesis) -> tuple[float, float, np.ndarray, float]:
+        """This hypothesis's antenna (x, y), the unit vector across its way, and its
+        position's sigma across the way."""
+        f = h.filter
+        theta = float(f.x[2])
+        ax = float(f.x[0]) + self.offset * math.cos(theta)
+        ay = float(f.x[1]) + self.offset * math.sin(theta)
+        n = np.array([-math.sin(theta), math.cos(theta)])
+        sigma_across = math.sqrt(max(float(n @ f.P[:2, :2] @ n), 1e-12))
+        return ax, ay, n, sigma_across
 
     def _watch_tags(self, h: Hypothesis, t: float) -> None:
         """Negative information: a tag this hypothesis's antenna has just passed within
@@ -182,13 +188,9 @@ class PoseHypotheses:
         weighs whether. A side probe's back line that passes 7.5 cm beside the tag by the
         rival makes a read nearly impossible by it, which the fix alone (a read anywhere on
         the field's edge) says only weakly."""
-        f = h.filter
-        theta = float(f.x[2])
-        ax = float(f.x[0]) + self.offset * math.cos(theta)
-        ay = float(f.x[1]) + self.offset * math.sin(theta)
-        n = np.array([-math.sin(theta), math.cos(theta)])
+        ax, ay, n, sigma_across = self._antenna_frame(h)
         beside = abs(float(n @ np.array([tag_xy[0] - ax, tag_xy[1] - ay])))
-        s = max(math.sqrt(max(float(n @ f.P[:2, :2] @ n), 0.0)), 1e-3)
+        s = max(sigma_across, 1e-3)
         return _normal_cdf((self.range - beside) / s) - _normal_cdf((-self.range - beside) / s)
 
     def _after_pass(self, tag_id: str, t: float) -> None:

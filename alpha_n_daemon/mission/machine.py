@@ -703,9 +703,7 @@ class MissionMachine:
         rival = pose.rival
         if math.hypot(pose.x - rival[0], pose.y - rival[1]) < PROBE_MIN_SEPARATION_M:
             return None
-        rfid = self.cfg.rfid
-        plan = plan_probe((pose.x, pose.y, pose.theta), rival, self.map.tag_position_m(tag),
-                          rfid.reader_offset_m, rfid.read_range_m)
+        plan = self._plan_probe(pose, tag)
         if plan is None:
             self._probes[key] = MAX_PROBES_PER_PASS  # nothing to learn from this pass
             return None
@@ -718,16 +716,9 @@ class MissionMachine:
         self._probes[key] = self._probes.get(key, 0) + 1
         self.result.side_probes += 1
         phase, self.phase = self.phase, "probing_side"
-        rfid = self.cfg.rfid
-        until = self._inputs().now + PROBE_STEP_TIMEOUT_S
-        while abs(self._inputs().velocity[0]) > 0.01 and self._inputs().now < until:
-            yield from self._tick((0.0, 0.0))
+        yield from self._come_to_rest()
         pose = self._pose()
-        if pose.rival is not None:  # re-plan from where it stopped
-            replanned = plan_probe((pose.x, pose.y, pose.theta), pose.rival,
-                                   self.map.tag_position_m(tag), rfid.reader_offset_m,
-                                   rfid.read_range_m)
-            plan = replanned if replanned is not None else plan
+        plan = self._plan_probe(pose, tag) or plan  # re-planned from where it stopped
         self._emit("side_probe", tag=tag, turn_deg=round(math.degrees(plan.turn_rad), 1),
                    back_m=round(plan.back_m, 3),
                    offsets_m=[round(plan.offset_best_m, 3), round(plan.offset_rival_m, 3)])
@@ -743,11 +734,23 @@ class MissionMachine:
             omega = max(-self.cfg.robot.turn_rate_rps,
                         min(self.cfg.robot.turn_rate_rps, K_HEADING * wrap(heading - p.theta)))
             yield from self._tick(self._twist(-PROBE_SPEED_MPS, omega))
+        yield from self._come_to_rest()
+        yield from self._turn_to(segment.heading)
+        self.phase = phase
+
+    def _plan_probe(self, pose: Pose, tag: str) -> ProbePlan | None:
+        if pose.rival is None:
+            return None
+        rfid = self.cfg.rfid
+        return plan_probe((pose.x, pose.y, pose.theta), pose.rival,
+                          self.map.tag_position_m(tag), rfid.reader_offset_m,
+                          rfid.read_range_m)
+
+    def _come_to_rest(self) -> Flow:
+        """Wheels stopped until the robot stands (PROBE_STEP_TIMEOUT_S at most)."""
         until = self._inputs().now + PROBE_STEP_TIMEOUT_S
         while abs(self._inputs().velocity[0]) > 0.01 and self._inputs().now < until:
             yield from self._tick((0.0, 0.0))
-        yield from self._turn_to(segment.heading)
-        self.phase = phase
 
     def _steer_around(self, out: Any, now: float,
                       corridor: tuple[str, str] | None) -> tuple[float, float]:
