@@ -152,6 +152,16 @@ class SimObstacle(StrictModel):
     to_col: float | None = Field(default=None, ge=-OBSTACLE_MARGIN_CELLS,
                                  le=MAX_GRID_INDEX + OBSTACLE_MARGIN_CELLS)
     speed_mps: float = Field(default=0.0, ge=0, le=3)  # ... at this speed, then stands there
+    #: the rendered camera (`[camera] sim_detector = "model"`) draws it bare in this one BGR
+    #: colour (no tape, labels or soles): a plain, untextured obstacle
+    paint: tuple[int, int, int] | None = None
+
+    @field_validator("paint")
+    @classmethod
+    def _bgr(cls, value: tuple[int, int, int] | None) -> tuple[int, int, int] | None:
+        if value is not None and any(not 0 <= c <= 255 for c in value):
+            raise ValueError("paint must be three BGR values 0-255")
+        return value
 
     @model_validator(mode="after")
     def _moves_somewhere(self) -> SimObstacle:

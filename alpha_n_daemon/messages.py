@@ -130,8 +130,24 @@ class Sighting:
 
 
 @dataclass(frozen=True, slots=True)
+class SourceVerdict:
+    """What one source (the detector, the free-space check) said about the path in a frame:
+    blocked within the stop distance or not, the forward distance from the lens to its
+    nearest obstacle in the path (None: none), and that obstacle's class."""
+
+    source: str  # "detector" | "free_space"
+    state: PathState
+    distance_m: float | None
+    cls: str | None = None
+
+
+@dataclass(frozen=True, slots=True)
 class ObstacleReport:
-    """The camera task's result for one frame: is the path ahead blocked, and by what."""
+    """The camera task's result for one frame: is the path ahead blocked, and by what.
+
+    `state`, `nearest` and `sightings` are the fused result; with the free-space check on,
+    `sources` says what each source said and `fusion` how they were joined
+    (`[camera] free_space`, perception.path_assessment)."""
 
     state: PathState
     nearest: Sighting | None
@@ -139,6 +155,8 @@ class ObstacleReport:
     frame_captured_at: float
     latency_s: float  # inference time
     t: float  # when the report was published
+    sources: tuple[SourceVerdict, ...] = ()
+    fusion: str = "off"
 
     def age(self, now: float) -> float:
         return now - self.frame_captured_at

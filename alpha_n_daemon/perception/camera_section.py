@@ -13,11 +13,12 @@ Example:
     height_m = 0.20
     pitch_deg = 5.0
     not_obstacles = ["door", "wall_corner"]
+    free_space = "either"     # the free-space check: "off", "either", "both", "only"
 """
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Literal, get_args
 
 from pydantic import Field, field_validator, model_validator
 
@@ -26,6 +27,10 @@ from alpha_n_daemon.detection.camera_model import CameraConfig
 #: Classes the detector knows that are part of the building, not in the robot's way: a door
 #: in a corridor's side wall or the corner at a junction must not stop the robot.
 DEFAULT_NOT_OBSTACLES: tuple[str, ...] = ("door", "wall_corner")
+#: `[camera] free_space`: how the class-agnostic free-space check's verdict joins the
+#: detector's (perception.path_assessment; docs/free-space.md)
+FreeSpaceMode = Literal["off", "either", "both", "only"]
+FREE_SPACE_MODES: tuple[FreeSpaceMode, ...] = get_args(FreeSpaceMode)
 #: the largest OpenCV device index (V4L2 numbers its devices /dev/video0..)
 MAX_DEVICE_INDEX = 255
 
@@ -60,6 +65,16 @@ class CameraSection(CameraConfig):
     #: the default for tests and missions); "model" runs `[detector]`'s Faster R-CNN on
     #: frames rendered from the simulated world by the training-data renderer
     sim_detector: Literal["ground_truth", "model"] = "ground_truth"
+    #: the class-agnostic free-space check (where the floor ahead stops, whatever stops
+    #: it) and how it joins the detector: "off" (detector alone), "either" (blocked when
+    #: either says so), "both" (the detector's in-path sightings count only where the
+    #: floor stops), "only" (the free-space check decides); docs/free-space.md. It runs on
+    #: real frames: the robot's camera, or `sim_detector = "model"`'s rendered ones
+    free_space: FreeSpaceMode = "either"
+    #: how far ahead of the lens the free-space check looks; the map's walls ahead are
+    #: left out (it looks up to `free_space_wall_margin_m` short of them)
+    free_space_range_m: float = Field(default=3.0, ge=0.5, le=10)
+    free_space_wall_margin_m: float = Field(default=0.3, ge=0, le=2)
 
     @field_validator("source", mode="before")
     @classmethod

@@ -23,6 +23,7 @@ from alpha_n_daemon.drivers.gyro import Gyro
 from alpha_n_daemon.planning import FloorMap, RoutePlanner, grid_moves
 from alpha_n_daemon.planning.grid_count import HEADING_RAD
 from alpha_n_daemon.runtime.workers import DeviceWorker, InlineWorker, ThreadWorker
+from alpha_n_daemon.tasks.camera import FreeSpaceStage
 
 
 class DeviceSetupError(Exception):
@@ -59,6 +60,9 @@ class Devices:
     gyro_worker: DeviceWorker | None = None
     #: the start pose the devices were built for (None: a factory that did not say)
     start: StartPose | None = None
+    #: the free-space check the camera task runs beside the detector (`[camera]
+    #: free_space`; None: off, or a simulated camera that draws no frames)
+    free_space: FreeSpaceStage | None = None
 
     def opened(self) -> list[tuple[str, Any, DeviceWorker]]:
         """(name, device, its worker) in the order the builders open them: whoever owns
@@ -104,7 +108,30 @@ def build_devices(cfg: AlphaNConfig, floor_map: FloorMap,
     else:
         devices = build_robot_devices(cfg)
     devices.start = start
+    devices.free_space = build_free_space(cfg, floor_map)
     return devices
+
+
+def build_free_space(cfg: AlphaNConfig, floor_map: FloorMap) -> FreeSpaceStage | None:
+    """The free-space stage `[camera] free_space` asks for, on a camera that gives real
+    frames (the robot's, or the simulator's rendered one: the ground-truth simulator's
+    camera draws nothing). Its corridor is the camera task's path corridor."""
+    blank = cfg.runtime.backend == "sim" and cfg.camera.sim_detector == "ground_truth"
+    if cfg.camera.free_space == "off" or blank:
+        return None
+    from alpha_n_daemon.detection.free_space import FreeSpaceChecker
+    from alpha_n_daemon.perception.known_walls import KnownWalls
+
+    checker = FreeSpaceChecker(cfg.camera.geometry(), path_half_width_m(cfg),
+                               cfg.camera.free_space_range_m)
+    return FreeSpaceStage(checker, cfg.camera.free_space, KnownWalls.from_floor_map(floor_map),
+                          cfg.camera.forward_offset_m, cfg.camera.free_space_wall_margin_m)
+
+
+def path_half_width_m(cfg: AlphaNConfig) -> float:
+    """Half the width of the corridor the robot sweeps ahead (the camera task's path test:
+    its footprint plus 5 cm)."""
+    return cfg.robot.radius_m + 0.05
 
 
 def _build_sim(cfg: AlphaNConfig, floor_map: FloorMap, loop: asyncio.AbstractEventLoop,

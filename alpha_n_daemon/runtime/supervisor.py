@@ -336,7 +336,8 @@ class Daemon:
                             corridor_half_width_m=cfg.robot.radius_m + 0.05,
                             stop_distance_m=cfg.robot.stop_distance_m,
                             backoff_initial_s=cfg.camera.reconnect_initial_s,
-                            backoff_max_s=cfg.camera.reconnect_max_s)
+                            backoff_max_s=cfg.camera.reconnect_max_s,
+                            free_space=devices.free_space)
         observer = None
         if devices.world is not None:
             from alpha_n_daemon.drivers.sim.observer import SimMissionObserver

@@ -7,6 +7,13 @@ runs the detector on it and publishes an `ObstacleReport` on `bus.obstacles`: CL
 BLOCKED (perception.path_assessment), the nearest obstacle ahead, the frame's capture time
 on the loop clock (so `report.age(now)` is the frame's age) and the inference latency.
 
+With a `FreeSpaceStage` (`[camera] free_space` not "off") the class-agnostic free-space
+check (detection.free_space) runs on the same frame, on the detector's worker right after
+the detector, and the report fuses the two (`[camera] free_space`) and says what each
+said (`report.sources`). It looks along the path corridor up to its range, or up to a
+margin short of the first of the map's walls ahead for the pose on `bus.pose` (a known
+wall is where the floor stops, not an obstacle).
+
 A camera that fails (DriverError: cannot open, no frame within its timeout, end of a video
 file) makes the report UNKNOWN, which the executor treats as blocked; the task then tries
 again after a back-off that doubles per failure up to a cap, and the camera driver reopens
@@ -17,15 +24,16 @@ propagates and the supervisor stops the robot.
 from __future__ import annotations
 
 import asyncio
+import time
 from collections import deque
 from dataclasses import dataclass, field
-from typing import Protocol, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 import structlog
 
 from alpha_n_daemon.drivers.base import Camera, DriverError, ObstacleDetector
-from alpha_n_daemon.messages import ObstacleReport
+from alpha_n_daemon.messages import ObstacleReport, PathState, Pose, Sighting
 from alpha_n_daemon.perception.path_assessment import assess_path, unknown_report
 from alpha_n_daemon.runtime.bus import Bus
 from alpha_n_daemon.runtime.workers import DeviceWorker
@@ -40,6 +48,41 @@ class AgedFrameSource(Protocol):
     def read_latest(self): ...  # -> LatestFrame(image, age_s, seq, skipped)
 
 
+class FreeSpaceCheck(Protocol):
+    """What the stage needs of `detection.free_space.FreeSpaceChecker`."""
+
+    range_m: float
+
+    def check(self, image: np.ndarray, range_m: float | None = None) -> Any: ...
+
+
+class WallsAhead(Protocol):
+    """What the stage needs of `perception.known_walls.KnownWalls`."""
+
+    def distance_ahead(self, x: float, y: float, heading: float, lens_offset_m: float,
+                       half_width_m: float) -> float: ...
+
+
+@dataclass
+class FreeSpaceStage:
+    """The free-space check as the camera task runs it: the checker, the fusion rule
+    (`[camera] free_space`), the map's walls (None: none known) and where the lens is."""
+
+    checker: FreeSpaceCheck
+    fusion: str
+    walls: WallsAhead | None = None
+    lens_offset_m: float = 0.0
+    wall_margin_m: float = 0.3
+
+    def range_for(self, pose: Pose | None, half_width_m: float) -> float:
+        """How far ahead of the lens to look: the range, or short of a known wall."""
+        if self.walls is None or pose is None:
+            return self.checker.range_m
+        wall = self.walls.distance_ahead(pose.x, pose.y, pose.theta, self.lens_offset_m,
+                                         half_width_m)
+        return max(0.0, min(self.checker.range_m, wall - self.wall_margin_m))
+
+
 @dataclass
 class CameraTaskStats:
     frames: int = 0  # frames that went through the detector
@@ -51,6 +94,11 @@ class CameraTaskStats:
     last_latency_s: float = 0.0
     last_frame_age_s: float = 0.0  # frame age when its report was published
     max_frame_age_s: float = 0.0
+    #: with the free-space check: frames it found the path blocked, frames on which it
+    #: and the detector disagreed (blocked vs not), and its own cost on the last frame
+    free_space_blocked: int = 0
+    disagreements: int = 0
+    last_free_space_s: float = 0.0
 
 
 class CameraTask:
@@ -64,7 +112,7 @@ class CameraTask:
                  detector_worker: DeviceWorker, bus: Bus, period_s: float,
                  corridor_half_width_m: float, stop_distance_m: float,
                  backoff_initial_s: float = 0.25, backoff_max_s: float = 8.0,
-                 summary_every_s: float = 30.0):
+                 summary_every_s: float = 30.0, free_space: FreeSpaceStage | None = None):
         if backoff_max_s < backoff_initial_s:
             raise ValueError("CameraTask: backoff_max_s must be at least backoff_initial_s")
         self.camera = camera
@@ -78,6 +126,8 @@ class CameraTask:
         self.backoff_initial_s = backoff_initial_s
         self.backoff_max_s = backoff_max_s
         self.summary_every_s = summary_every_s
+        self.free_space = free_space if free_space is not None and free_space.fusion != "off" \
+            else None
         self.stats = CameraTaskStats()
 
     # kept for the supervisor's logs and older callers
@@ -95,6 +145,20 @@ class CameraTask:
             frame = self.camera.read_latest()
             return frame.image, frame.age_s, frame.skipped
         return self.camera.read(), 0.0, 0
+
+    def _perceive(self, image: np.ndarray, pose: Pose | None
+                  ) -> tuple[list[Sighting], Sighting | None, float | None]:
+        """Detector, then the free-space check (when on); runs on the detector's worker.
+        Returns (detector sightings, the check's sighting, the range it looked at)."""
+        sightings = self.detector.detect(image)
+        stage = self.free_space
+        if stage is None:
+            return sightings, None, None
+        reach = stage.range_for(pose, self.half_width)
+        start = time.perf_counter()
+        result = stage.checker.check(image, reach)
+        self.stats.last_free_space_s = time.perf_counter() - start
+        return sightings, result.sighting(), reach
 
     async def run(self) -> None:
         loop = asyncio.get_running_loop()
@@ -127,10 +191,12 @@ class CameraTask:
                 failing_since = None
             backoff = self.backoff_initial_s
             captured = read_at - age_s
-            sightings = await self.detector_worker.call(self.detector.detect, image)
+            sightings, free, reach = await self.detector_worker.call(
+                self._perceive, image, self.bus.pose.value)
             now = loop.time()
             report = assess_path(sightings, self.half_width, self.stop_distance, captured,
-                                 now - read_at, now)
+                                 now - read_at, now, free_space=free, free_space_range_m=reach,
+                                 fusion=self.free_space.fusion if self.free_space else "off")
             self._count(report, skipped)
             self.bus.obstacles.publish(report)
             if now >= next_summary:
@@ -139,10 +205,23 @@ class CameraTask:
                          skipped=self.stats.frames_skipped, failures=self.stats.failures,
                          latency_ms=round(report.latency_s * 1e3, 1),
                          frame_age_ms=round(report.age(now) * 1e3, 1),
-                         max_frame_age_ms=round(self.stats.max_frame_age_s * 1e3, 1))
+                         max_frame_age_ms=round(self.stats.max_frame_age_s * 1e3, 1),
+                         **self._free_space_summary())
+
+    def _free_space_summary(self) -> dict[str, Any]:
+        if self.free_space is None:
+            return {}
+        s = self.stats
+        return {"fusion": self.free_space.fusion, "free_space_blocked": s.free_space_blocked,
+                "disagreements": s.disagreements,
+                "free_space_ms": round(s.last_free_space_s * 1e3, 2)}
 
     def _count(self, report: ObstacleReport, skipped: int) -> None:
         s = self.stats
+        if report.sources:
+            states = {v.source: v.state for v in report.sources}
+            s.free_space_blocked += states.get("free_space") is PathState.BLOCKED
+            s.disagreements += len(set(states.values())) > 1
         s.frames += 1
         s.frames_skipped += skipped
         s.last_latency_s = report.latency_s

@@ -100,17 +100,19 @@ def corridor_walls(floor_map: FloorMap, height_m: float = 2.5) -> list[Wall]:
             for x1, y1, x2, y2 in outline_segments(corridor_rects(floor_map))]
 
 
-def render_obstacle(ob: SimObstacleState, index: int) -> Obstacle:
+def render_obstacle(ob: SimObstacleState, index: int,
+                    paint: tuple[int, int, int] | None = None) -> Obstacle:
     """The renderer's model of a simulated obstacle disc where it is now (see the module
-    doc). A walker gets a new Obstacle each frame; the renderer caches its mesh by shape,
-    so moving it costs only a rigid transform."""
+    doc); `paint`: drawn bare in that one colour (`[simulation] obstacles` `paint`). A
+    walker gets a new Obstacle each frame; the renderer caches its mesh by shape, so moving
+    it costs only a rigid transform."""
     if ob.cls not in OBSTACLE_CLASSES:
         raise ValueError(
             f"simulation.obstacles[{index}]: class {ob.cls!r} cannot be rendered for the "
             f"camera; use one of {', '.join(OBSTACLE_CLASSES)}")
     side = 2.0 * ob.radius_m
     return Obstacle(ob.cls, ob.x, ob.y, 0.0, (side, side, DEFAULT_SIZES[ob.cls][2]),
-                    variant=index)
+                    variant=index, paint=paint)
 
 
 def _segment_distance(wall: Wall, x: float, y: float) -> float:
@@ -134,6 +136,10 @@ class RenderedSimCamera(Camera):
         self.camera = CameraModel(camera)
         self.style = style if style is not None else SceneStyle()
         self.walls = corridor_walls(world.floor_map, wall_height_m)
+        configured = world.cfg.simulation.obstacles
+        #: the BGR paint of each obstacle (None: its class's usual look)
+        self.paints = [configured[i].paint if i < len(configured) else None
+                       for i in range(len(world.obstacles))]
         for i, ob in enumerate(world.obstacles):
             render_obstacle(ob, i)  # an obstacle the renderer cannot draw fails here, at setup
         self._rng = np.random.default_rng([world.cfg.simulation.seed, 0xCA])
@@ -150,7 +156,7 @@ class RenderedSimCamera(Camera):
         w.sync()
         walls = [wall for wall in self.walls
                  if _segment_distance(wall, w.x, w.y) <= self.view_range_m]
-        obstacles = [render_obstacle(ob, i) for i, ob in enumerate(w.obstacles)
+        obstacles = [render_obstacle(ob, i, self.paints[i]) for i, ob in enumerate(w.obstacles)
                      if ob.present(w.t)]
         self.last_frame = render_view(self.camera, self.pose, walls, obstacles, self.style,
                                       self._rng)
