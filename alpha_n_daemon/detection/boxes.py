@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import torch
 from torch import Tensor
 
@@ -98,8 +99,10 @@ def remove_small_boxes(boxes: Tensor, min_size: float) -> Tensor:
     return torch.nonzero((w >= min_size) & (h >= min_size)).flatten()
 
 
-# Boxes per block in `nms`: a block's IoU matrix is this squared (256k bools at 512).
-_NMS_BLOCK = 512
+#: Boxes whose suppression rows `nms` computes in one vector operation: the next this many
+#: boxes not yet suppressed (one box's row alone is op overhead; too many, and rows of boxes
+#: that an earlier one of them suppresses are wasted).
+_NMS_CHUNK = 16
 
 
 def nms(
@@ -107,49 +110,59 @@ def nms(
 ) -> Tensor:
     """Greedy non-maximum suppression; returns kept indices, highest score first.
 
-    The result is exactly the plain greedy loop's (walk boxes by descending score, keep a box
-    unless a kept box overlaps it with IoU > iou_threshold), computed block by block so the
-    Python loop runs per block of 512 boxes rather than per box:
-
-    1. boxes of the block that a box kept in earlier blocks overlaps are dropped (one
-       [kept, block] IoU matrix);
-    2. inside the block, keep[j] = alive[j] and no kept i < j with IoU(i, j) > threshold.
-       keep[j] depends only on earlier entries, so iterating that rule from "all alive"
-       fixes one more leading entry per pass and stops at the greedy answer; it takes as
-       many passes as the longest chain of suppressions (a handful in practice).
-
-    `max_output` stops once that many boxes are kept (the greedy prefix is unaffected).
+    Exactly the plain greedy loop (walk boxes by descending score, ties in input order; keep
+    a box unless a kept box overlaps it with IoU > iou_threshold), computed lazily on a CPU
+    copy with numpy: the next `_NMS_CHUNK` boxes not yet suppressed get their IoU with every
+    box after them in one [chunk, N] operation; walking them in order, a box still not
+    suppressed is kept and its row marks what it suppresses. A suppressed box costs nothing
+    more, so the work is O(kept x N) rather than an N x N matrix, and `max_output` ends the
+    walk as soon as that many are kept (the RPN keeps 100 of 1000 at test time, having
+    walked about 730). The IoU is `box_iou`'s arithmetic operation for operation in the
+    boxes' own dtype, and the threshold is compared in that dtype as torch compares it, so
+    the keep set is the one a loop over `box_iou` gives, bit for bit.
     """
     if boxes.shape[0] != scores.shape[0]:
         raise ValueError(f"nms: {boxes.shape[0]} boxes but {scores.shape[0]} scores")
-    limit = boxes.shape[0] if max_output is None else max_output
-    order = torch.argsort(scores, descending=True, stable=True)
-    sorted_boxes = boxes[order]
-    kept_idx: list[Tensor] = []
-    kept_boxes = boxes.new_zeros((0, 4))
-    num_kept = 0
-    for start in range(0, boxes.shape[0], _NMS_BLOCK):
-        if num_kept >= limit:
-            break
-        block = sorted_boxes[start : start + _NMS_BLOCK]
-        alive = torch.ones(block.shape[0], dtype=torch.bool, device=boxes.device)
-        if num_kept:
-            alive &= ~(box_iou(kept_boxes, block) > iou_threshold).any(dim=0)
-        overlaps = torch.triu(box_iou(block, block) > iou_threshold, diagonal=1)
-        keep = alive
-        while True:
-            suppressed = (overlaps & keep[:, None]).any(dim=0)
-            new_keep = alive & ~suppressed
-            if torch.equal(new_keep, keep):
-                break
-            keep = new_keep
-        idx = torch.nonzero(keep).flatten()
-        kept_idx.append(order[start + idx])
-        kept_boxes = torch.cat((kept_boxes, block[idx]))
-        num_kept += idx.numel()
-    if not kept_idx:
+    n = boxes.shape[0]
+    limit = n if max_output is None else max(0, max_output)
+    if n == 0 or limit == 0:
         return torch.empty(0, dtype=torch.long, device=boxes.device)
-    return torch.cat(kept_idx)[:limit]
+    order = torch.argsort(scores.detach(), descending=True, stable=True)
+    sorted_boxes = boxes.detach()[order].cpu().numpy()
+    lo = np.ascontiguousarray(sorted_boxes[:, :2].T)  # [2, N]: x1, y1
+    hi = np.ascontiguousarray(sorted_boxes[:, 2:].T)  # [2, N]: x2, y2
+    kind = sorted_boxes.dtype.type
+    zero, tiny = kind(0), kind(1e-12)  # (as box_iou's clamp(min=1e-12) in this dtype)
+    threshold = kind(iou_threshold)  # torch compares a float32 tensor in float32
+    sides = np.maximum(hi - lo, zero)
+    area = sides[0] * sides[1]  # = box_area
+    suppressed = np.zeros(n, dtype=bool)
+    kept: list[int] = []
+    i = 0
+    while i < n and len(kept) < limit:
+        window = np.flatnonzero(~suppressed[i : i + 4 * _NMS_CHUNK])
+        if window.size == 0:
+            i += 4 * _NMS_CHUNK
+            continue
+        chunk = window[:_NMS_CHUNK] + i  # every box from i to chunk[-1] not yet suppressed
+        after = slice(int(chunk[0]) + 1, n)
+        # box_iou(chunk, boxes after the first of it): [chunk, M]
+        wh = np.minimum(hi[:, chunk, None], hi[:, None, after])
+        wh -= np.maximum(lo[:, chunk, None], lo[:, None, after])
+        np.maximum(wh, zero, out=wh)
+        inter = wh[0] * wh[1]
+        union = area[chunk, None] + area[None, after] - inter
+        iou = np.where(union > zero, inter / np.maximum(union, tiny), zero)
+        overlaps = iou > threshold
+        for row, j in enumerate(chunk.tolist()):
+            if suppressed[j]:  # by a box kept earlier in this chunk
+                continue
+            kept.append(j)
+            if len(kept) >= limit:
+                break
+            suppressed[after] |= overlaps[row]  # (boxes before j: passed already, harmless)
+        i = int(chunk[-1]) + 1
+    return order[torch.from_numpy(np.asarray(kept, dtype=np.int64)).to(order.device)]
 
 
 def batched_nms(

@@ -9,6 +9,7 @@ the four coordinates' loss scales.
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -31,6 +32,11 @@ class RoIHead(nn.Module):
     ):
         super().__init__()
         self.num_classes = num_classes
+        self.in_channels = in_channels
+        self.roi_size = roi_size
+        #: fc6's weight columns in (y, x, channel) order, for pooled features in
+        #: channels-last memory (`inference_copy`); (channel, y, x) otherwise
+        self.channels_last_input = False
         self.fc6 = nn.Linear(in_channels * roi_size * roi_size, fc_width)
         self.fc7 = nn.Linear(fc_width, fc_width)
         self.relu = nn.ReLU(inplace=True)
@@ -48,10 +54,29 @@ class RoIHead(nn.Module):
         nn.init.zeros_(self.bbox_pred.bias)
 
     def forward(self, pooled: Tensor) -> tuple[Tensor, Tensor]:
-        x = pooled.flatten(start_dim=1)
+        """[R, C, S, S] pooled features (any memory layout) -> (logits, deltas)."""
+        if self.channels_last_input:  # a view, no copy, for channels-last `pooled`
+            x = pooled.permute(0, 2, 3, 1).flatten(start_dim=1)
+        else:
+            x = pooled.flatten(start_dim=1)
         x = self.drop(self.relu(self.fc6(x)))
         x = self.drop(self.relu(self.fc7(x)))
         return self.cls_score(x), self.bbox_pred(x)
+
+    def inference_copy(self) -> RoIHead:
+        """A copy for pooled features in channels-last memory (`roi_pool_table`'s output): fc6
+        reads them in their memory order, (y, x, channel), its weight's columns permuted to
+        match, so no transpose of the [R, C, S, S] features comes first. The same function
+        (fc6 sums the same products in another order: float rounding). No dropout, no
+        gradients; rebuild it after the weights change (FasterRCNN does)."""
+        out = copy.deepcopy(self).eval().requires_grad_(False)
+        c, s = self.in_channels, self.roi_size
+        weight = self.fc6.weight.detach()
+        out.fc6.weight = nn.Parameter(
+            weight.view(-1, c, s, s).permute(0, 2, 3, 1).reshape(weight.shape[0], -1)
+            .contiguous(), requires_grad=False)
+        out.channels_last_input = True
+        return out
 
 
 @dataclass(frozen=True, slots=True)

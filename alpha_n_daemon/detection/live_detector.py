@@ -133,12 +133,15 @@ def load_configured_model(detector: DetectorConfig) -> Any:
     """The FasterRCNN `[detector]` describes, in eval mode, built as the daemon builds it
     (torch's threads set up first). `alpha-n run` and `check-config` call this to load-check
     the weights before anything moves. Raises model.CheckpointError (a ValueError, with a
-    one-line message naming the file) for weights that are not a usable checkpoint."""
+    one-line message naming the file) for weights that are not a usable checkpoint. The
+    model's inference copies (`FasterRCNN.inference_modules`) are made here, so the first
+    frame costs what every frame does."""
     _TorchThreads.ensure(detector)
     from alpha_n_daemon.detection.model import build_model
 
     model = build_model(detector)
     model.eval()
+    model.inference_modules()  # its fused inference copies now, not on the first frame
     return model
 
 

@@ -5,7 +5,10 @@ images): `model.train(); losses = model(images, targets)` gives the four losses
 (`rpn_objectness`, `rpn_box`, `roi_class`, `roi_box`); their sum is what SGD minimises.
 Inference: `model.eval(); dets = model(images)` gives one `Detections` per image in the
 pixels of the network input, or `model.detect(frame_bgr)` for one camera frame in its own
-pixels.
+pixels. Without gradients (inference mode or no_grad) and in eval mode the model runs
+inference copies of its backbone, RPN head and RoI head (`inference_modules`: BatchNorm
+folded into the convs, channels-last) and the gather-based RoI pooling; the same detections
+to float rounding (docs/detector-speed.md).
 
 Targets: `{"boxes": float [G, 4] (x1, y1, x2, y2) in network-input pixels, "labels": int64
 [G] in 1..num_classes}` (label i is `cfg.classes[i - 1]`; 0 is background). G may be 0.
@@ -104,6 +107,33 @@ class FasterRCNN(nn.Module):
         self.register_buffer(
             "bbox_stds", torch.tensor(cfg.bbox_target_stds, dtype=torch.float32), persistent=False
         )
+        self._fast: _InferenceCopies | None = None  # (not a submodule: no state_dict entry)
+
+    def inference_modules(self) -> tuple[nn.Module, nn.Module, nn.Module]:
+        """(backbone, RPN head, RoI head) for inference: `VGG16Backbone.inference_copy`
+        (BatchNorm folded into the convolutions, channels-last), `RPNHead.inference_copy`
+        (channels-last weights) and `RoIHead.inference_copy` (takes the channels-last pooled
+        features `roi_pool_table` gives, without a transpose), made on first use and made
+        again whenever one of their weights or BN statistics has changed since: an
+        optimiser step or a load_state_dict (each bumps the tensor's version), a `.to()`
+        (new storage), a parameter or layer replaced (another object). So they always
+        compute what `self.backbone`, `self.rpn` and `self.roi_head` compute in eval mode,
+        to float rounding. The plain modules where versions cannot be read (tensors made in
+        inference mode)."""
+        fast = self._fast
+        plain = (self.backbone, self.rpn, self.roi_head)
+        layers = _InferenceCopies.layers_of(*plain)
+        try:
+            if fast is None or not fast.matches(plain, layers):
+                self._fast = fast = _InferenceCopies.of(plain, layers)
+        except RuntimeError:  # inference tensors keep no version counter
+            self._fast = None
+            return plain
+        return fast.copies
+
+    def inference_backbone(self) -> nn.Module:
+        """The backbone for inference (see `inference_modules`)."""
+        return self.inference_modules()[0]
 
     # ------------------------------------------------------------------ forward
     def forward(
@@ -129,13 +159,20 @@ class FasterRCNN(nn.Module):
             for i, t in enumerate(targets):
                 self._check_target(i, t)
 
-        features = self.backbone(images)
+        backbone: nn.Module = self.backbone
+        rpn: nn.Module = self.rpn
+        head: nn.Module = self.roi_head
+        if not (self.training or torch.is_grad_enabled()):
+            # inference: the fused channels-last copies (same values to float rounding)
+            backbone, rpn, head = self.inference_modules()
+            images = images.contiguous(memory_format=torch.channels_last)
+        features = backbone(images)
         anchors = self.anchor_generator(features.shape[-2], features.shape[-1], features.device)
-        objectness, deltas = self.rpn(features)
+        objectness, deltas = rpn(features)
         if self.training:
             assert targets is not None
             return self._losses(features, anchors, objectness, deltas, targets, sizes)
-        return self._detect(features, anchors, objectness, deltas, sizes)
+        return self._detect(features, anchors, objectness, deltas, sizes, head)
 
     def _check_target(self, i: int, t: Target) -> None:
         if "boxes" not in t or "labels" not in t:
@@ -239,6 +276,7 @@ class FasterRCNN(nn.Module):
         objectness: Tensor,
         deltas: Tensor,
         sizes: Sequence[tuple[int, int]],
+        head: nn.Module,
     ) -> list[Detections]:
         cfg = self.cfg
         proposals = [
@@ -256,7 +294,7 @@ class FasterRCNN(nn.Module):
         ]
         all_rois = torch.cat([_with_batch_index(p, i) for i, p in enumerate(proposals)])
         pooled = roi_pool(features, all_rois, cfg.roi_output_size, 1.0 / self.backbone.stride)
-        class_logits, box_deltas = self.roi_head(pooled)
+        class_logits, box_deltas = head(pooled)
         probs = torch.softmax(class_logits, dim=1)
         stds = self.bbox_stds.repeat(cfg.num_classes + 1)
         out: list[Detections] = []
@@ -272,15 +310,19 @@ class FasterRCNN(nn.Module):
     def _postprocess(
         self, proposals: Tensor, probs: Tensor, deltas: Tensor, size: tuple[int, int]
     ) -> Detections:
-        """Per-class boxes -> score threshold -> per-class NMS -> best max_detections."""
+        """Per-class boxes -> score threshold -> per-class NMS -> best max_detections.
+
+        Only the (proposal, class) pairs over the score threshold are decoded (a handful of
+        the 100 x K): the same per-pair arithmetic as decoding every column, in the same
+        (proposal, class) order."""
         cfg = self.cfg
         k = cfg.num_classes
-        boxes = clip_boxes(decode_boxes(proposals, deltas), size[0], size[1])
-        boxes = boxes.view(-1, k + 1, 4)[:, 1:].reshape(-1, 4)  # drop the background column
-        scores = probs[:, 1:].reshape(-1)
-        labels = torch.arange(1, k + 1, device=probs.device).repeat(proposals.shape[0])
-        keep = torch.nonzero(scores >= cfg.score_threshold).flatten()
-        boxes, scores, labels = boxes[keep], scores[keep], labels[keep]
+        scores = probs[:, 1:]  # drop the background column
+        pair = torch.nonzero(scores >= cfg.score_threshold)  # [D, 2] row-major
+        rows, cls = pair[:, 0], pair[:, 1] + 1
+        pair_deltas = deltas.view(-1, k + 1, 4)[rows, cls]
+        boxes = clip_boxes(decode_boxes(proposals[rows], pair_deltas), size[0], size[1])
+        scores, labels = probs[rows, cls], cls
         keep = remove_small_boxes(boxes, 1e-2)
         boxes, scores, labels = boxes[keep], scores[keep], labels[keep]
         keep = batched_nms(boxes, scores, labels, cfg.det_nms_iou, cfg.max_detections)
@@ -299,6 +341,42 @@ class FasterRCNN(nn.Module):
         dets = self(tensor.to(device))
         assert isinstance(dets, list)
         return dets[0].to_original(scale, (image_bgr.shape[0], image_bgr.shape[1]))
+
+
+@dataclass(frozen=True, slots=True)
+class _InferenceCopies:
+    """The inference copies of a backbone, an RPN head and a RoI head, and what they were
+    made from: the three modules and their layers (identity), and each weight and BN
+    statistic as (its owner's dict, name, tensor, version, data pointer) at that time."""
+
+    plain: tuple[VGG16Backbone, RPNHead, RoIHead]
+    layers: tuple[nn.Module, ...]
+    tensors: tuple[tuple[dict[str, Any], str, Tensor, int, int], ...]
+    copies: tuple[nn.Module, nn.Module, nn.Module]
+
+    @staticmethod
+    def layers_of(backbone: VGG16Backbone, rpn: RPNHead, head: RoIHead
+                  ) -> tuple[nn.Module, ...]:
+        return (*backbone.body.children(), *rpn.children(), *head.children())
+
+    @staticmethod
+    def of(plain: tuple[VGG16Backbone, RPNHead, RoIHead], layers: tuple[nn.Module, ...]
+           ) -> _InferenceCopies:
+        tensors = tuple(
+            (owner, name, t, t._version, t.data_ptr())
+            for layer in layers for owner in (layer._parameters, layer._buffers)
+            for name, t in owner.items() if t is not None)
+        backbone, rpn, head = plain
+        return _InferenceCopies(plain, layers, tensors, (
+            backbone.inference_copy(), rpn.inference_copy(), head.inference_copy()))
+
+    def matches(self, plain: tuple[nn.Module, nn.Module, nn.Module],
+                layers: tuple[nn.Module, ...]) -> bool:
+        """Whether the copies still compute the plain modules (about 25 us)."""
+        return (all(a is b for a, b in zip(plain, self.plain)) and layers == self.layers
+                and all(owner.get(name) is t and t._version == version
+                        and t.data_ptr() == pointer
+                        for owner, name, t, version, pointer in self.tensors))
 
 
 def _with_batch_index(boxes: Tensor, i: int) -> Tensor:
@@ -341,6 +419,8 @@ def preprocess(
 ) -> tuple[Tensor, float]:
     """BGR uint8 [H, W, 3] -> (normalised float [1, 3, H', W'] tensor, scale = H' / H).
 
+    The tensor is a view of the normalised [H', W', 3] array: channels-last strides.
+
     The shorter side becomes input_size (aspect kept), the longer side at most max_size
     (see `resize_scale`); channels stay in BGR order, the order the camera driver and the
     reference (Caffe) model use.
@@ -359,8 +439,11 @@ def preprocess(
     resized = cv2.resize(img, (new_w, new_h), interpolation=cv2.INTER_LINEAR)
     mean = np.asarray(mean_bgr, dtype=np.float32)
     std = np.asarray(std_bgr, dtype=np.float32)
-    norm = (resized.astype(np.float32) - mean) / std
-    return torch.from_numpy(np.ascontiguousarray(norm.transpose(2, 0, 1)))[None], scale
+    norm = np.subtract(resized, mean, dtype=np.float32)  # (x - mean) / std in float32
+    np.divide(norm, std, out=norm)
+    # [1, 3, H', W'] over the HWC array, no copy: channels-last strides, the layout the
+    # inference backbone takes (`.contiguous()` gives the NCHW layout where one needs it)
+    return torch.from_numpy(norm).permute(2, 0, 1)[None], scale
 
 
 def boxes_to_original(boxes: Tensor, scale: float, original_size: tuple[int, int]) -> Tensor:

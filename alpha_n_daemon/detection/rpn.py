@@ -7,6 +7,7 @@ the k-output form learns the same function with half the parameters and no resha
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
 
 import torch
@@ -45,6 +46,17 @@ class RPNHead(nn.Module):
         logits = logits.permute(0, 2, 3, 1).reshape(n, h * w * k)
         deltas = deltas.view(n, k, 4, h, w).permute(0, 3, 4, 1, 2).reshape(n, h * w * k, 4)
         return logits, deltas
+
+    def inference_copy(self) -> RPNHead:
+        """A copy with channels-last weights, for channels-last features (the inference
+        backbone's): the same function, without reordering the 3x3 conv's weights on every
+        call. No gradients; rebuild it after the weights change (FasterRCNN does)."""
+        out = copy.deepcopy(self).eval().requires_grad_(False)
+        for layer in (out.conv, out.cls_logits, out.bbox_pred):
+            layer.weight = nn.Parameter(
+                layer.weight.detach().contiguous(memory_format=torch.channels_last),
+                requires_grad=False)
+        return out
 
 
 def generate_proposals(

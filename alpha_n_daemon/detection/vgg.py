@@ -12,8 +12,10 @@ scaled by `width_multiplier` for the Raspberry Pi; 1.0 is the paper's 64..512.
 
 from __future__ import annotations
 
+import copy
 from collections import OrderedDict
 
+import torch
 from torch import Tensor, nn
 
 from alpha_n_daemon.detection.caffe_sizes import VGG16_FEATURE_STRIDE, VGG16_LAYERS
@@ -66,3 +68,51 @@ class VGG16Backbone(nn.Module):
 
     def forward(self, images: Tensor) -> Tensor:
         return self.body(images)
+
+    def inference_copy(self) -> nn.Sequential:
+        """A copy for inference that computes the same function (to float rounding), faster
+        on a CPU: each BatchNorm (its running statistics, as in eval mode) folded into the
+        convolution before it (w' = w g / sqrt(var + eps), b' = (b - mean) g / sqrt(var +
+        eps) + beta: one layer and one pass over the activations fewer per conv), and every
+        weight in channels-last memory format, so oneDNN's convolutions and the max-pools run
+        on NHWC activations without reordering them at each layer. Feed it a channels-last
+        image (`x.contiguous(memory_format=torch.channels_last)`); its output is
+        channels-last too. It shares no storage with this module: rebuild it after the
+        weights change (FasterRCNN does, see `FasterRCNN.inference_backbone`)."""
+        layers: list[nn.Module] = []
+        modules = list(self.body.children())
+        with torch.no_grad():
+            for i, m in enumerate(modules):
+                if isinstance(m, nn.BatchNorm2d):
+                    continue  # folded into the conv before it
+                if isinstance(m, nn.Conv2d):
+                    nxt = modules[i + 1] if i + 1 < len(modules) else None
+                    layers.append(_folded_conv(m, nxt if isinstance(nxt, nn.BatchNorm2d)
+                                               else None))
+                elif isinstance(m, nn.ReLU):
+                    layers.append(nn.ReLU(inplace=True))
+                else:
+                    layers.append(m)
+        return nn.Sequential(*layers).eval().requires_grad_(False)
+
+
+def _folded_conv(conv: nn.Conv2d, bn: nn.BatchNorm2d | None) -> nn.Conv2d:
+    """A new Conv2d with a bias computing bn(conv(x)) in BN's eval mode (conv alone if no
+    BN), in float32 arithmetic from the float64 fold of the parameters."""
+    weight = conv.weight.detach().double()
+    bias = (conv.bias.detach().double() if conv.bias is not None
+            else torch.zeros(conv.out_channels, dtype=torch.float64, device=weight.device))
+    if bn is not None:
+        assert bn.running_mean is not None and bn.running_var is not None
+        gamma = (bn.weight.detach().double() if bn.weight is not None
+                 else torch.ones_like(bias))
+        beta = bn.bias.detach().double() if bn.bias is not None else torch.zeros_like(bias)
+        scale = gamma / torch.sqrt(bn.running_var.double() + bn.eps)
+        weight = weight * scale[:, None, None, None]
+        bias = (bias - bn.running_mean.double()) * scale + beta
+    out = copy.deepcopy(conv)  # same kernel, stride, padding, ...; then the folded weights
+    dtype = conv.weight.dtype
+    out.weight = nn.Parameter(weight.to(dtype).contiguous(memory_format=torch.channels_last),
+                              requires_grad=False)
+    out.bias = nn.Parameter(bias.to(dtype), requires_grad=False)
+    return out
