@@ -155,6 +155,21 @@ def test_a_corner_pass_corrects_the_offset_across_the_corridor_it_came_along() -
     assert abs(f.x[0] - robot.x) < 0.01
 
 
+def test_a_pass_that_turned_round_on_the_tag_is_no_fix() -> None:
+    # in to the tag, round on it, out the way it came: the antenna leaves the field where
+    # it entered it, so the chord orients nothing (the first read was the fix)
+    f = make_filter()
+    robot = Robot(f, y0=0.0, tag=(1.0, 0.0))
+    robot.straight(1.0)
+    robot.turn_left()
+    robot.turn_left()
+    robot.straight(0.12)
+    before = f.x.copy(), f.P.copy()
+    fix = robot.pass_fix(f)
+    assert not fix.applied and fix.reason == "turned round in the field"
+    assert (f.x == before[0]).all() and (f.P == before[1]).all()
+
+
 def test_a_straight_pass_fixes_the_position_along_and_leaves_the_side_open() -> None:
     f = make_filter(x0=-0.03)  # the estimate is also 3 cm behind
     robot = Robot(f, y0=-0.035, tag=(1.0, 0.0))

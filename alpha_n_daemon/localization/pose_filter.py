@@ -61,6 +61,9 @@ LEAD_VAR = 2.0 / 3.0 - math.pi ** 2 / 16
 #: a pass's two mirror-image fixes: one is taken when the other is this much less likely
 #: (chi-square difference 4.6: a likelihood ratio of 10)
 SIDE_EVIDENCE_CHI2 = 4.6
+#: a pass during which the heading swung more than this turned round on the tag: it
+#: entered and left the field on the same side, and its chord orients nothing
+TURNED_ROUND_RAD = math.radians(120.0)
 
 
 def wrap(angle: float) -> float:
@@ -444,6 +447,11 @@ class PoseFilter:
         inn = None if entered is None else [self._antenna_at(t, o) for t in entered]
         geometry = None
         if entered is not None and inn is not None and inn[0] is not None and inn[1] is not None:
+            if self._swing(entered[0], left[1]) > TURNED_ROUND_RAD:
+                # turned round on the tag: the antenna left the field where it entered, so
+                # the chord is a few millimetres of noise in a random direction, and the
+                # tag's place on its bisector says nothing (the first read fixed it)
+                return "turned round in the field"
             entry_point = Boundary.between(inn[0], inn[1])
             interior = [(s.x + o * math.cos(s.theta), s.y + o * math.sin(s.theta))
                         for s in self._history if entered[1] < s.t < left[0]]
@@ -464,6 +472,14 @@ class PoseFilter:
         if len(options) == 2:
             options.append(PassOption(np.array(geometry.midpoint), geometry.symmetric_cov))
         return options
+
+    def _swing(self, t0: float, t1: float) -> float:
+        """How far the heading swung from where it was at `t0`, at most, until `t1`."""
+        start = self.pose_at(t0)
+        if start is None:
+            return 0.0
+        return max((abs(wrap(s.theta - start.theta)) for s in self._history
+                    if t0 <= s.t <= t1), default=0.0)
 
     def score(self, tag_xy: tuple[float, float], option: PassOption) -> float:
         """The option's squared Mahalanobis distance from the map's tag."""

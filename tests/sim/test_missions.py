@@ -26,6 +26,20 @@ async def test_shipped_mission_delivers_and_returns(tmp_path):
     assert ((world.x, world.y) == pytest.approx((0, 0), abs=0.06))
 
 
+@pytest.mark.parametrize("destination,wait_s", [("B", 0.0), ("C", 0.0), ("C", 5.0)])
+async def test_turning_round_on_the_destination_tag_keeps_the_heading(destination, wait_s):
+    # Noise-free, so every tag must be read: the return starts with a turn-around on the
+    # destination's tag, a pass that leaves the field where it entered it. Its chord (a few
+    # millimetres of noise) once turned the heading 4 degrees, and the robot got lost.
+    cfg = config(RELIABLE_SIM, {"missions": [
+        {"source": "A", "destination": destination, "wait_s": wait_s}]})
+    daemon = make_daemon(cfg)
+    assert await daemon.run() == 0
+    (m,) = daemon.executor.results
+    assert m.status == "completed", m.failure
+    assert m.tags_missed == [] and m.corridor_tags_missed == [] and m.relocations == 0
+
+
 @pytest.mark.parametrize("source,destination", [
     ("R0C0", "R2C3"),
     ("R2C0", "R0C2"),
