@@ -25,6 +25,7 @@ def build_parser() -> argparse.ArgumentParser:
     from alpha_n_daemon.commands import (
         bench,
         check_config,
+        control,
         detector,
         experiment,
         motors,
@@ -40,7 +41,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version=f"alpha-n {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for module in (run, report, check_config, plan, plot, motors, tag, detector, bench, experiment):
+    for module in (run, report, check_config, plan, plot, motors, tag, detector, bench, experiment,
+                   control):
         module.register(sub)
     return parser
 

@@ -92,6 +92,21 @@ class RuntimeConfig(StrictModel):
     #: else /var/lib/alpha-n on the robot backend, else $XDG_STATE_HOME/alpha-n
     #: (~/.local/state/alpha-n)
     state_dir: str | None = Field(default=None, min_length=1, max_length=4096)
+    #: the local control API (HTTP + JSON on a Unix socket: `alpha-n status`, `submit`,
+    #: `cancel`, ...; docs/control-api.md). Default: on with the robot backend, off in
+    #: simulation. While it is on the daemon stays up when its queue is empty
+    control_api: bool | None = None
+    #: the API's Unix socket (`~` expanded). Default: $RUNTIME_DIRECTORY/control.sock
+    #: (systemd's RuntimeDirectory=, /run/alpha-n), else /run/alpha-n/control.sock on the
+    #: robot backend, else $XDG_RUNTIME_DIR/alpha-n/control.sock, else control.sock in the
+    #: state directory
+    control_socket: str | None = Field(default=None, min_length=1, max_length=4096)
+    #: what a start does with a mission the journal shows the last run left running (killed,
+    #: crashed, power lost): "resume" (find where the robot is by a relocation scan, then
+    #: carry on with the delivery or the return), "return_to_source" (find where it is, then
+    #: take the item back), "abandon" (leave it; the queue is held for a command).
+    #: docs/resume.md
+    on_restart: Literal["resume", "return_to_source", "abandon"] = "resume"
 
     @field_validator("state_dir")
     @classmethod
@@ -100,9 +115,30 @@ class RuntimeConfig(StrictModel):
             raise ValueError("must name a directory (not blank, no NUL byte)")
         return v
 
+    @field_validator("control_socket")
+    @classmethod
+    def _a_usable_socket_path(cls, v: str | None) -> str | None:
+        if v is not None and (not v.strip() or "\0" in v):
+            raise ValueError("must name a socket file (not blank, no NUL byte)")
+        return v
+
+    @property
+    def control_api_on(self) -> bool:
+        return self.backend == "robot" if self.control_api is None else self.control_api
+
     @property
     def exits_when_done(self) -> bool:
-        return self.backend == "sim" if self.exit_when_done is None else self.exit_when_done
+        if self.exit_when_done is None:
+            return self.backend == "sim" and not self.control_api_on
+        return self.exit_when_done
+
+    @property
+    def control_socket_path(self) -> Path | None:
+        """The control API's socket (None: `control_api` is off)."""
+        from alpha_n_daemon.api.paths import control_socket_path
+
+        return control_socket_path(self.control_socket, self.backend) \
+            if self.control_api_on else None
 
     @property
     def journal_file(self) -> Path | None:
@@ -548,7 +584,9 @@ _TYPE_MESSAGES = {
 _BOUND_ERRORS = {"greater_than", "greater_than_equal", "less_than", "less_than_equal"}
 
 
-def _problems_from_pydantic(exc: ValidationError) -> Iterator[ConfigProblem]:
+def _problems_from_pydantic(exc: ValidationError, root: type[BaseModel] | None = None
+                            ) -> Iterator[ConfigProblem]:
+    """`root`: the model validated (default: the whole config), for the fields' ranges."""
     for err in exc.errors(include_url=False):
         where = ""
         for part in err["loc"]:
@@ -565,7 +603,7 @@ def _problems_from_pydantic(exc: ValidationError) -> Iterator[ConfigProblem]:
             message = "required key is missing"
         elif kind in _TYPE_MESSAGES or kind in _BOUND_ERRORS:
             message = _TYPE_MESSAGES.get(kind, "must be")
-            bounds = _bounds_text(_field_at(err["loc"]))
+            bounds = _bounds_text(_field_at(err["loc"], root or AlphaNConfig))
             if bounds:
                 message += f" {bounds}"
             elif kind in _BOUND_ERRORS:
@@ -583,9 +621,9 @@ def _problems_from_pydantic(exc: ValidationError) -> Iterator[ConfigProblem]:
         yield ConfigProblem(where or "config", message)
 
 
-def _field_at(loc: tuple) -> FieldInfo | None:
+def _field_at(loc: tuple, root: type[BaseModel]) -> FieldInfo | None:
     """The model field an error location names (None where it names no field)."""
-    model: type[BaseModel] | None = AlphaNConfig
+    model: type[BaseModel] | None = root
     field = None
     for part in loc:
         if isinstance(part, int):
@@ -677,23 +715,20 @@ def _cross_checks(cfg: AlphaNConfig,
             yield f"avoidance.{key}", f"{value:g} {problem}"
         elif not (key == "max_speed_mps" and cruise_too_fast):  # said just above
             yield source, f"{value:g} {problem} (it is also [avoidance] {key})"
+    runtime = cfg.runtime
+    if runtime.exit_when_done and runtime.control_api_on:
+        why = "control_api = true" if runtime.control_api else \
+            "the control API (on by default with the robot backend)"
+        yield "runtime.exit_when_done", (
+            f"true does not go with {why}: with the API on the daemon stays up for "
+            "submitted missions (set control_api = false, or leave exit_when_done out)")
     if cfg.rfid.relocation_rpm > motors.max_rpm:
         yield "rfid.relocation_rpm", (
             f"{cfg.rfid.relocation_rpm:g} RPM is above motors.max_rpm = {motors.max_rpm:g}")
     node_ids = {n.id for n in cfg.map.nodes}
-    routable = []
-    for i, mission in enumerate(cfg.missions):
-        known = True
-        for key in ("source", "destination"):
-            node = getattr(mission, key)
-            if node not in node_ids:
-                yield f"missions[{i}].{key}", f"unknown node {_shown(node)}"
-                known = False
-        same = same_node_problem(mission.source, mission.destination)
-        if same is not None:
-            yield f"missions[{i}].destination", same
-        elif known:
-            routable.append((i, mission))
+    routable: list[tuple[str, MissionConfig]] = []
+    yield from _mission_node_problems(
+        node_ids, [(f"missions[{i}].", m) for i, m in enumerate(cfg.missions)], routable)
     for node, code in cfg.simulation.tag_codes.items():
         if node not in node_ids:
             yield f"simulation.tag_codes.{node}", f"unknown node {_shown(node)}"
@@ -711,8 +746,46 @@ def _cross_checks(cfg: AlphaNConfig,
                 yield f"simulation.missing_tags[{i}]", f"unknown node or tag {_shown(node)}"
 
 
+def check_mission(raw: object, map_cfg: MapConfig) -> MissionConfig:
+    """One mission validated as a `[[missions]]` table is (its keys, types and ranges; its
+    nodes on the map and a route there, and back if it returns): the control API's
+    submissions. `map_cfg` is a valid map. Raises ConfigError whose problems name the
+    mission's keys alone (`source`, `wait_s`, ...)."""
+    try:
+        mission = MissionConfig.model_validate(raw)
+    except ValidationError as exc:
+        raise ConfigError("mission", list(_problems_from_pydantic(exc, MissionConfig))) \
+            from None
+    routable: list[tuple[str, MissionConfig]] = []
+    problems = [ConfigProblem(w, m) for w, m in _mission_node_problems(
+        {n.id for n in map_cfg.nodes}, [("", mission)], routable)]
+    problems += [ConfigProblem(w, m) for w, m in _route_problems(map_cfg, routable)]
+    if problems:
+        raise ConfigError("mission", problems)
+    return mission
+
+
+def _mission_node_problems(node_ids: set[str], missions: list[tuple[str, MissionConfig]],
+                           routable: list[tuple[str, MissionConfig]]
+                           ) -> Iterator[tuple[str, str]]:
+    """Each mission's nodes are on the map and differ; `routable` receives those whose
+    routes can be checked. Each mission comes with the prefix its keys are named by."""
+    for prefix, mission in missions:
+        known = True
+        for key in ("source", "destination"):
+            node = getattr(mission, key)
+            if node not in node_ids:
+                yield f"{prefix}{key}", f"unknown node {_shown(node)}"
+                known = False
+        same = same_node_problem(mission.source, mission.destination)
+        if same is not None:
+            yield f"{prefix}destination", same
+        elif known:
+            routable.append((prefix, mission))
+
+
 def _route_problems(map_cfg: MapConfig,
-                    missions: list[tuple[int, MissionConfig]]) -> Iterator[tuple[str, str]]:
+                    missions: list[tuple[str, MissionConfig]]) -> Iterator[tuple[str, str]]:
     """Every leg of every mission must have a route (what start-up and the executor plan):
     a search of the corridors from each leg's start (only reachability counts here, so no
     floor map is built: a building-sized map stays quick to check)."""
@@ -738,12 +811,12 @@ def _route_problems(map_cfg: MapConfig,
             reached_from[a] = reached
         return b in reached
 
-    for i, mission in missions:
+    for prefix, mission in missions:
         legs = [("destination", "", mission.source, mission.destination)]
         if mission.return_to_source:
             legs.append(("return_to_source", " back", mission.destination, mission.source))
         for key, back, a, b in legs:
             if not reachable(a, b):
-                yield f"missions[{i}].{key}", (
+                yield f"{prefix}{key}", (
                     f"no route{back} from {a!r} to {b!r}: no chain of corridors leads there "
                     "(a one-way corridor leads only from its `from` to its `to`)")

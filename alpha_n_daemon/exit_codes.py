@@ -10,3 +10,6 @@ NO_READER = 5  # `tag ...`: no reader answers on the SPI bus
 MISSION_FAILED = 6  # `run`: the missions ran to their end, one failed and the daemon exited
 #                    because they were done (a stop asked for exits 0: a service stopped
 #                    by systemd is not a failed unit; the failure is in the report)
+NOT_RUNNING = 7  # `status`, `submit`, `cancel`, ...: no daemon answers on the control socket
+NO_ACCESS = 8  # the same commands: the control socket is there, but this user may not use it
+WAIT_TIMEOUT = 9  # `submit --follow --timeout S`: the mission had not ended within S seconds

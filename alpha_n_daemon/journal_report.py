@@ -214,8 +214,10 @@ def folded_result(mission: MissionRow, transitions: list[TransitionRow]) -> Miss
                 r.replans.append(list(f["route"]))
             else:
                 planned.extend(f["route"])
-        elif name == "delivered":
+        elif name in ("delivered", "returning"):  # (a resumed mission may return undelivered)
             delivered = True
+        elif name == "resuming":  # carried on after a restart: no source to verify
+            verifying_source = False
         elif name == "node_verified":
             r.visited.append(f["node"])
             if not verifying_source:
@@ -339,6 +341,15 @@ def _format_mission(mission: MissionRow, transitions: list[TransitionRow],
     if mission.state in ("running", "interrupted"):
         head += " (rebuilt from its transitions)"
     lines = [head]
+    queued = transitions[0].fields if transitions and transitions[0].name == "queued" else {}
+    if queued.get("resumes"):  # runtime/resume.py
+        was = queued.get("progress") or {}
+        lines.append(f"  carries on mission {queued['resumes']} after a restart (on_restart "
+                     f"= {queued.get('on_restart')}; it was {was.get('phase', '?')}, "
+                     f"{'delivered' if was.get('delivered') else 'not delivered'})")
+    elif queued.get("requeued_from"):
+        lines.append(f"  re-queued from mission {queued['requeued_from']} (never started "
+                     "before a restart)")
     if r.failure:
         lines.append(f"  failure: {r.failure}")
     lines.append(f"  {r.sim_time_s:g} s (loop clock), {r.distance_m:g} m"

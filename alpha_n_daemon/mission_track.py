@@ -106,6 +106,11 @@ class MissionTrack:
                 self._close_scan(None, t, pose)
                 self._scan = {"missed": tag, "t": t, "start": _xy(pose), "centre": None,
                               "axis_deg": None, "region_m": None, "sweep_start": None}
+        elif name == "resume_search":  # after a restart: where is it? (runtime/resume.py)
+            self._close_scan(None, t, pose)
+            self._scan = {"missed": fields.get("around"), "t": t, "start": _xy(pose),
+                          "centre": None, "axis_deg": None, "region_m": None,
+                          "sweep_start": None, "resume": True}
         elif name == "relocation_started" and self._scan is not None:
             self._scan.update(centre=fields.get("centre"), region_m=fields.get("region_m"),
                               axis_deg=fields.get("axis_deg"), sweep_start=_xy(pose))

@@ -47,6 +47,7 @@ from alpha_n_daemon.runtime.journal import (
     default_state_dir,
     journal_path,
 )
+from alpha_n_daemon.runtime.resume import CHECKPOINT_FILE, SIM_WORLD_FILE
 from alpha_n_daemon.runtime.supervisor import Daemon
 from alpha_n_daemon.runtime.virtual_time import VirtualTimeLoop
 from tests.sim.harness import RELIABLE_SIM, config
@@ -118,7 +119,9 @@ def shipped_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path, P
 
 def test_report_json_is_the_run_report_to_the_byte(shipped_run, capsys) -> None:
     state, cfg, report = shipped_run
-    assert sorted(p.name for p in state.iterdir()) == [JOURNAL_FILE, JOURNAL_FILE + ".lock"]
+    # the journal, its lock, and the pose checkpoints a restart starts from (resume.py)
+    assert sorted(p.name for p in state.iterdir()) == sorted(
+        [JOURNAL_FILE, JOURNAL_FILE + ".lock", CHECKPOINT_FILE, SIM_WORLD_FILE])
     code, out, err = cli(capsys, "report", "--json", "--config", str(cfg))
     assert code == 0, err
     assert out == report.read_text()
@@ -142,7 +145,9 @@ def test_the_transitions_alone_rebuild_the_mission(shipped_run) -> None:
     events = [t.name for t in transitions if t.kind == "event"]
     assert events[0] == "mission_started" and events[-1] == "mission_completed"
     assert {"route_planned", "node_verified", "delivered"} <= set(events)
-    times = [t.loop_t for t in transitions]
+    # (queued at the journal's open, before the loop runs: no loop clock)
+    assert transitions[0].name == "queued" and transitions[0].loop_t is None
+    times = [t.loop_t for t in transitions[1:]]
     assert all(a <= b for a, b in zip(times, times[1:], strict=False))
     assert asdict(mission_result(mission, transitions)) == expected
     folded = asdict(folded_result(mission, transitions))

@@ -38,10 +38,12 @@ def run(args: argparse.Namespace) -> int:
         report_config_error(ConfigError(args.file, problems))
     corridors = len({frozenset((e.from_, e.to)) for e in cfg.map.edges})
     missions = ", ".join(f"{m.source}->{m.destination}" for m in cfg.missions) or "none"
+    socket_path = cfg.runtime.control_socket_path
     print(
         f"{args.file}: OK: {len(cfg.map.nodes)} nodes, {corridors} corridors "
         f"(cell {cfg.map.cell_size_m:g} m); missions: {missions}; "
         f"backend {cfg.runtime.backend}"
+        + ("" if socket_path is None else f"; control API on {socket_path}")
     )
     return 0
 

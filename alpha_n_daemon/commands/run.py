@@ -3,7 +3,9 @@
 Before anything moves: the config, the report's path and the detector's weights are
 checked, then the mission journal is opened (`[runtime] journal`, in `state_dir`): a journal
 that is damaged, from a newer alpha-n or in use by another daemon is a one-line error, exit
-2. The daemon closes the journal on its way out.
+2. Then the control API's socket is bound (`[runtime] control_api`, `control_socket`;
+api/listener.py): one that is in use, not a socket, or in a directory that cannot be
+written is a one-line error, exit 2. The daemon closes both on its way out.
 """
 
 from __future__ import annotations
@@ -12,12 +14,14 @@ import argparse
 import asyncio
 import os
 
+from alpha_n_daemon.api.listener import ControlSocket, ControlSocketError
 from alpha_n_daemon.commands import CommandError, add_config_argument, load_config_or_exit
 from alpha_n_daemon.commands.check_config import detector_load_problems
 from alpha_n_daemon.mission_report import ReportPathError, check_report_path
 from alpha_n_daemon.runtime.devices import DeviceSetupError
-from alpha_n_daemon.runtime.journal import Journal, JournalError
+from alpha_n_daemon.runtime.journal import JournalError
 from alpha_n_daemon.runtime.logging import MissionContext, configure_logging
+from alpha_n_daemon.runtime.resume import open_for_restart
 from alpha_n_daemon.runtime.supervisor import Daemon, StopSignals
 from alpha_n_daemon.runtime.virtual_time import VirtualTimeLoop
 
@@ -64,16 +68,26 @@ def _run(args: argparse.Namespace, signals: StopSignals) -> int:
     journal = None
     if cfg.runtime.journal_file is not None:
         try:
-            journal = Journal.open(cfg.runtime.journal_file,
-                                   config=os.path.abspath(args.config))
+            journal = open_for_restart(cfg, cfg.runtime.journal_file,
+                                       os.path.abspath(args.config))
         except JournalError as exc:
             raise CommandError(str(exc)) from None
+    control = None
     try:
-        daemon = Daemon(cfg, args.report, context, signals=signals, journal=journal)
+        socket_path = cfg.runtime.control_socket_path
+        if socket_path is not None:
+            try:
+                control = ControlSocket.bind(socket_path)
+            except ControlSocketError as exc:
+                raise CommandError(str(exc)) from None
+        daemon = Daemon(cfg, args.report, context, signals=signals, journal=journal,
+                        control=control)
         with asyncio.Runner(loop_factory=VirtualTimeLoop if virtual else None) as runner:
             return runner.run(daemon.run())
     except DeviceSetupError as exc:
         raise CommandError(str(exc)) from None
     finally:
+        if control is not None:
+            control.close()  # (done already if it ran)
         if journal is not None:
             journal.close(cfg.runtime.shutdown_stage_timeout_s)  # (done already if it ran)

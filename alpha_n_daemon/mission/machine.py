@@ -24,7 +24,7 @@ from __future__ import annotations
 import math
 from collections.abc import Generator
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from alpha_n_daemon.config import AlphaNConfig, MissionConfig
 from alpha_n_daemon.driving.avoidance import ObstacleAvoider
@@ -50,6 +50,9 @@ from alpha_n_daemon.planning import FloorMap, RoutePlanner, Turn, grid_moves
 from alpha_n_daemon.planning.grid_count import HEADING_RAD, HEADINGS, Heading
 from alpha_n_daemon.planning.planner import NoRouteError, PlanningError
 from alpha_n_daemon.rfid.table1 import code_for_route_position
+
+if TYPE_CHECKING:
+    from alpha_n_daemon.runtime.resume import ResumePlan
 
 #: once stopped for an obstacle, it must be this much farther than the stop distance to go on
 CLEAR_HYSTERESIS_M = 0.15
@@ -167,8 +170,11 @@ class _Scan:
 
 class MissionMachine:
     def __init__(self, cfg: AlphaNConfig, floor_map: FloorMap, mission: MissionConfig,
-                 mission_id: str, avoider: ObstacleAvoider | None = None):
+                 mission_id: str, avoider: ObstacleAvoider | None = None,
+                 resume: ResumePlan | None = None):
         self.cfg = cfg
+        #: a mission carried on after a restart (runtime/resume.py): what is left of it
+        self.resume = resume
         self.map = floor_map
         self.mission = mission
         self.planner = RoutePlanner(floor_map)
@@ -267,6 +273,11 @@ class MissionMachine:
     def _run(self) -> Flow:
         mission, r = self.mission, self.result
         try:
+            if self.resume is not None:
+                yield from self._resumed(self.resume)
+                self.phase = "done"
+                yield (0.0, 0.0)
+                return
             yield from self._start_on(mission.source)
             self.phase = "delivering"
             heading = yield from self._go(mission.source, mission.destination,
@@ -276,6 +287,7 @@ class MissionMachine:
             yield from self._hold(mission.wait_s)
             if mission.return_to_source:
                 self.phase = "returning"
+                self._emit("returning", node=mission.destination, to=mission.source)
                 yield from self._go(mission.destination, mission.source, heading,
                                     r.return_route)
             r.status = "completed"
@@ -284,6 +296,136 @@ class MissionMachine:
             self._emit("mission_failed", "error", reason=str(exc))
         self.phase = "done"
         yield (0.0, 0.0)
+
+    # ------------------------------------------------------------------ after a restart
+
+    def _resumed(self, plan: ResumePlan) -> Flow:
+        """A mission carried on after a restart (docs/resume.md). The pose is not trusted:
+        first a relocation scan around the tag nearest the estimate (on the corridor it
+        was on, or its last verified node), then re-planned from the node found. `resume`:
+        the delivery, then the wait (what is left of it, if it was waiting) and the
+        return; an item delivered already is never delivered again. `return_to_source`:
+        straight back to the source (the mission ends cancelled if it was not
+        delivered)."""
+        mission, r, progress = self.mission, self.result, plan.progress
+        back = plan.mode == "return_to_source" or progress.phase == "returning"
+        self.phase = "resuming"
+        self._emit("resuming", "warning", resumes=plan.resumes, mode=plan.mode,
+                   was=progress.phase, delivered=progress.delivered,
+                   last_node=progress.last_node,
+                   leg=None if progress.leg is None else list(progress.leg),
+                   pose_from=plan.pose_from, wait_left_s=round(plan.wait_left_s, 2))
+        node = yield from self._find_where(plan, mission.source if back
+                                           else mission.destination)
+        heading = nearest_heading(self._pose().theta)
+        if not back:
+            wait_left: float | None = None
+            if not progress.delivered:
+                self.phase = "delivering"
+                heading = yield from self._go_on(node, mission.destination, heading, r.route)
+                node = mission.destination
+                self._emit("delivered", node=node, waiting_s=mission.wait_s)
+                wait_left = mission.wait_s
+            elif node == mission.destination:  # waiting there: what is left of the wait
+                wait_left = plan.wait_left_s
+            # (delivered, found elsewhere: it had left already, the wait was over)
+            if wait_left is not None:
+                self.phase = "waiting"
+                if progress.delivered:
+                    self._emit("waiting", node=node, wait_s=mission.wait_s,
+                               waited_s=round(mission.wait_s - wait_left, 3),
+                               waiting_s=round(wait_left, 3))
+                yield from self._hold(wait_left)
+            if not mission.return_to_source:
+                r.status = "completed"
+                return
+        self.phase = "returning"
+        self._emit("returning", node=node, to=mission.source)
+        yield from self._go_on(node, mission.source, heading, r.return_route)
+        if plan.mode == "return_to_source" and not progress.delivered:
+            r.status = "cancelled"
+            r.failure = ("not delivered: taken back to its source after a restart "
+                         "(on_restart = return_to_source)")
+            self._emit("returned_to_source", "warning", node=mission.source,
+                       reason=r.failure)
+        else:
+            r.status = "completed"
+
+    def _find_where(self, plan: ResumePlan, goal: str) -> Flow:
+        """Where is it? Standing still for `settle_s` first (the gyro's bias), any tag
+        read meanwhile is the answer; else the relocation scan around the tag nearest the
+        estimate. Then the node to plan from (a corridor tag's: the corridor's end)."""
+        started = self._inputs().now
+        centre = self._search_centre(plan)
+        pose = self._pose()
+        self._emit("resume_search", "warning", around=centre,
+                   sigma_m=round(pose.sigma_max(), 3),
+                   estimate=[round(pose.x, 3), round(pose.y, 3),
+                             round(math.degrees(pose.theta), 1)])
+        read: NodeObservation | None = None
+        self._searching = True
+        try:
+            yield from self._hold(self.cfg.localization.settle_s)
+        except _TagFound as found:
+            read = found.observation
+        self._searching = False
+        if read is not None:  # standing on a tag
+            self.result.relocations += 1
+            self._check_code(read)
+            tag = self._relocated(centre, read.tag.node_id, started)
+        else:
+            tag = yield from self._relocate(centre)
+        while True:
+            try:
+                return (yield from self._node_of(tag, goal))
+            except TagMissed as again:  # the corridor's end node was missed in turn
+                tag = yield from self._relocate(again.node)
+
+    def _go_on(self, node: str, goal: str, heading: Heading | None,
+               planned: list[str]) -> Flow:
+        """`_go` from where the scan left the robot (nothing to drive if it is there)."""
+        if node == goal:
+            return heading
+        return (yield from self._go(node, goal, heading, planned))
+
+    def _has_tag(self, tag_id: str) -> bool:
+        if self.map.corridor_tag(tag_id) is not None:
+            return True
+        return tag_id in self.map and self.map.node(tag_id).tagged
+
+    def _search_centre(self, plan: ResumePlan) -> str:
+        """The tag the resumed mission's relocation scan starts from: of the corridor it
+        was on (its ends and its tags) and its last verified tag, the one nearest the
+        estimate (one behind it counts twice: going back costs two turn-arounds); nothing
+        known: its source (or any tag, nearest first)."""
+        progress = plan.progress
+        candidates: list[str] = []
+        if progress.leg is not None:
+            ends = list(progress.leg)
+            for i, end in enumerate(ends):
+                tag = self.map.corridor_tag(end)
+                if tag is not None:  # rejoining from a corridor tag: its corridor's ends
+                    ends[i] = tag.b if tag.a == ends[1 - i] else tag.a
+            candidates += [e for e in ends if e in self.map]
+            if all(e in self.map for e in ends) and ends[0] != ends[1]:
+                candidates += [t.id for t, _ in self.map.tags_along(ends[0], ends[1])]
+        if progress.last_node is not None:
+            candidates.append(progress.last_node)
+        candidates = [c for c in candidates if self.map.is_tag(c) and self._has_tag(c)]
+        if not candidates:
+            source = self.mission.source
+            candidates = [source] if self._has_tag(source) else \
+                [n.id for n in self.map.nodes if n.tagged] + \
+                [t.id for t in self.map.corridor_tags]
+        pose = self._pose()
+        c, sn = math.cos(pose.theta), math.sin(pose.theta)
+
+        def cost(tag: str) -> float:  # one behind costs a turn-around: it counts twice
+            x, y = self.map.tag_position_m(tag)
+            ahead = (x - pose.x) * c + (y - pose.y) * sn
+            return pose.distance_to(x, y) * (2.0 if ahead < -0.05 else 1.0)
+
+        return min(candidates, key=cost)
 
     def _start_on(self, source: str) -> Flow:
         """The robot starts on the source's tag, standing still for `settle_s` (a gyro's
@@ -403,6 +545,9 @@ class MissionMachine:
         moves = grid_moves(self.map, route, heading)
         for i, move in enumerate(moves):
             nxt = moves[i + 1] if i + 1 < len(moves) else None
+            # the corridor it is about to drive (the journal's: where it is, after a restart)
+            self._events.append(MissionEvent("leg_started", "debug", {
+                "from": move.from_node, "to": move.to_node, "heading": move.heading}))
             target = HEADING_RAD[move.heading]
             turning = move.turn != Turn.STRAIGHT
             if abs(wrap(target - self._pose().theta)) > math.radians(5) or turning:
@@ -509,7 +654,7 @@ class MissionMachine:
             self._check_code(obs)
             self._emit("node_verified", node=tag, recalibrated=obs.recalibrated,
                        correction_m=None if math.isnan(obs.correction_m)
-                       else round(obs.correction_m, 3))
+                       else round(obs.correction_m, 3), pose=self._pose_fields())
             return
         skipped = self._corridor.read(tag) if self._corridor is not None else None
         if skipped is not None:
@@ -605,8 +750,12 @@ class MissionMachine:
         record = self._record_scan(missed, found, started)
         if not self.result.visited or self.result.visited[-1] != found:
             self.result.visited.append(found)
+        x, y = self.map.tag_position_m(found)  # where the pose reset puts the antenna
         self._emit("relocated", node=found, scan_s=record["scan_s"],
-                   searched_m=record["searched_m"])
+                   searched_m=record["searched_m"],
+                   pose={"x": round(x, 4), "y": round(y, 4),
+                         "heading_deg": round(math.degrees(self._pose().theta), 2),
+                         "sigma_m": round(self.cfg.rfid.read_range_m, 4)})
         return found
 
     def _record_scan(self, missed: str, found: str | None, started: float) -> dict[str, Any]:
@@ -631,8 +780,9 @@ class MissionMachine:
     # ------------------------------------------------------------------ driving
 
     def _back_to(self, node_id: str) -> Flow:
+        """To a node, or a tag (a resumed mission's scan may start from a corridor tag)."""
         pose = self._pose()
-        x, y = self.map.position_m(node_id)
+        x, y = self.map.tag_position_m(node_id)
         if pose.distance_to(x, y) < 0.05:
             return
         segment = Segment(pose.x, pose.y, x, y)
@@ -833,6 +983,13 @@ class MissionMachine:
             raise MissionFailed(
                 f"mission took longer than {self.cfg.runtime.mission_timeout_s:g} s")
         return inp
+
+    def _pose_fields(self) -> dict[str, float]:
+        """The estimate, as the journal records it with a verification."""
+        pose = self._pose()
+        return {"x": round(pose.x, 4), "y": round(pose.y, 4),
+                "heading_deg": round(math.degrees(pose.theta), 2),
+                "sigma_m": round(pose.sigma_max(), 4)}
 
     def _inputs(self) -> MissionInputs:
         assert self.inp is not None, "step() sets the inputs before the flow runs"

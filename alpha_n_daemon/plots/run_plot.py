@@ -91,6 +91,8 @@ class Scan:
     axis_deg: float | None
     region_m: tuple[float, float] | None  # (along, across) half-extents
     scan_s: float | None
+    #: a resumed mission's search after a restart (`missed`: the tag searched around)
+    resume: bool = False
 
 
 @dataclass(frozen=True, slots=True)
@@ -352,7 +354,8 @@ def _scans(f: _Fields, where: str) -> list[Scan]:
             start=_point(a.get("start"), lambda what, af=af: af.fail("start", what)),
             centre=_point(a.get("centre"), lambda what, af=af: af.fail("centre", what)),
             axis_deg=af.number("axis_deg", optional=True), region_m=region,
-            scan_s=float(scan_s) if isinstance(scan_s, (int, float)) else None))
+            scan_s=float(scan_s) if isinstance(scan_s, (int, float)) else None,
+            resume=a.get("resume") is True))
     if not areas:  # an older report: what was missed and found, not where
         for i, s in enumerate(summaries):
             sf = _Fields(s, f"{where}.relocation_scans[{i}]")
@@ -853,7 +856,9 @@ def _draw_scans(ax: Axes, run: RunData, out: RunArtists, legend: list[Artist],
         found = ", ".join(s.found or "nothing (lost)" for _, s in scans)
         took = ", ".join(f"{s.scan_s:.1f} s" for _, s in scans if s.scan_s is not None)
         name = "relocation scan" + ("s" if len(scans) > 1 else "")
-        out.scans.append(_label(ax, at, f"{name} {numbers}: missed {missed}, found {found}"
+        why = (f"after a restart, around {missed}" if all(s.resume for _, s in scans)
+               else f"missed {missed}")
+        out.scans.append(_label(ax, at, f"{name} {numbers}: {why}, found {found}"
                                         + (f" ({took})" if took else ""), SCAN, (16, -30),
                                 framed=True))
     if drawn:

@@ -33,6 +33,15 @@ Schema (version 1, in `schema_version`):
   as JSON (the node verified and the correction, the route planned, the tag missed, the
   relocation found, delivered, ...). From these alone a mission that never finished is
   rebuilt (journal_report.py).
+
+Restarts (runtime/resume.py, docs/resume.md): `alpha-n run` opens the journal with its
+restart rules, and the open's transaction also decides the queue the run starts with
+(`Journal.start`): after a run that did not end (no `finished_wall`: killed, crashed, power
+lost), its interrupted mission carried on by `[runtime] on_restart` (a new mission whose
+`queued` transition records `resumes` and what was in progress) and its never-started
+missions re-queued once (`requeued_from`; the old ones `cancelled` with `requeued_as`), in
+place of the config's missions; else the config's missions, queued here rather than by the
+executor. Nothing in the schema changes: what a restart needs is in the transitions' JSON.
 """
 
 from __future__ import annotations
@@ -56,6 +65,7 @@ import structlog
 if TYPE_CHECKING:
     from alpha_n_daemon.config import MissionConfig
     from alpha_n_daemon.mission_report import MissionResult
+    from alpha_n_daemon.runtime.resume import RestartRules, StartQueue
 
 log = structlog.get_logger("journal")
 
@@ -202,11 +212,15 @@ class Journal:
 
     def __init__(self, path: Path, conn: sqlite3.Connection, lock_fd: int, run_id: int,
                  interrupted: list[Interrupted],
-                 on_commit: Callable[[int], None] | None = None):
+                 on_commit: Callable[[int], None] | None = None,
+                 start: StartQueue | None = None):
         self.path = path
         self.run_id = run_id
         #: missions found running at start-up (now marked interrupted)
         self.interrupted = interrupted
+        #: with `open(restart=...)`: the missions this run starts with, queued in the
+        #: journal already (runtime/resume.py); None: the executor queues the config's
+        self.start = start
         #: called on the writer thread after each commit with the total committed so far
         self.on_commit = on_commit
         self.committed = 0  # records committed (written by the writer thread only)
@@ -215,6 +229,8 @@ class Journal:
         self._lock_fd: int | None = lock_fd
         self._queue: queue.SimpleQueue[tuple[str, tuple[Any, ...]]] = queue.SimpleQueue()
         self._seq: dict[str, int] = {}
+        for entry in start.entries if start is not None else ():
+            self._seq[entry.id] = 1  # its `queued` transition, written at the open
         self._closed = False
         self._thread = threading.Thread(target=self._serve, name="alpha-n-journal",
                                         daemon=True)
@@ -224,9 +240,13 @@ class Journal:
 
     @classmethod
     def open(cls, path: str | os.PathLike[str], config: str | None = None,
-             on_commit: Callable[[int], None] | None = None) -> Journal:
+             on_commit: Callable[[int], None] | None = None,
+             restart: RestartRules | None = None) -> Journal:
         """Open (or create) the journal at `path` for a new run: take the lock, check the
         schema, mark what an earlier run left running as interrupted, record the run.
+        With `restart` (`alpha-n run`), in the same transaction: the queue this run starts
+        with (`start`): after a run that did not end, its interrupted mission handled by
+        the policy and its never-started missions re-queued; else the config's missions.
         Blocking: call it at start-up. Raises JournalError (one line, naming the file)."""
         path = Path(path)
         try:
@@ -238,17 +258,22 @@ class Journal:
         try:
             conn = _connect(path)
             try:
-                run_id, interrupted = _start_run(conn, path, config)
+                run_id, interrupted, start = _start_run(conn, path, config, restart)
             except BaseException:
                 conn.close()
                 raise
         except BaseException:
             os.close(lock_fd)
             raise
+        outcomes = dict(start.outcomes) if start is not None else {}
         for gone in interrupted:
             log.warning("mission_interrupted", mission_id=gone.mission_id, run=gone.run_id,
-                        journal=str(path), detail=INTERRUPTED_REASON)
-        return cls(path, conn, lock_fd, run_id, interrupted, on_commit)
+                        journal=str(path), detail=INTERRUPTED_REASON,
+                        on_restart=outcomes.get(gone.mission_id))
+        if start is not None and start.continues_run is not None:
+            log.warning("run_carried_on", run=run_id, continues_run=start.continues_run,
+                        missions=[e.id for e in start.entries], held=start.hold)
+        return cls(path, conn, lock_fd, run_id, interrupted, on_commit, start)
 
     # ------------------------------------------------------------------ records (loop side)
 
@@ -459,11 +484,15 @@ def _transaction(conn: sqlite3.Connection) -> Iterator[None]:
         raise
 
 
-def _start_run(conn: sqlite3.Connection, path: Path,
-               config: str | None) -> tuple[int, list[Interrupted]]:
+def _start_run(conn: sqlite3.Connection, path: Path, config: str | None,
+               restart: RestartRules | None = None
+               ) -> tuple[int, list[Interrupted], StartQueue | None]:
     now = time.time()
+    start = None
     try:
         with _transaction(conn):
+            previous = conn.execute("SELECT id, finished_wall FROM runs ORDER BY id DESC "
+                                    "LIMIT 1").fetchone()
             cur = conn.execute("INSERT INTO runs (pid, config, started_wall) VALUES (?, ?, ?)",
                                (os.getpid(), config, now))
             run_id = cur.lastrowid
@@ -471,17 +500,136 @@ def _start_run(conn: sqlite3.Connection, path: Path,
             running = conn.execute("SELECT id, run_id FROM missions WHERE state = 'running' "
                                    "ORDER BY run_id, position").fetchall()
             interrupted = [Interrupted(m, r) for m, r in running]
+            outcomes: dict[str, dict[str, Any]] = {}
+            if restart is not None:
+                crashed = previous is not None and previous[1] is None
+                start, outcomes = _carry_over(conn, run_id, now, restart, interrupted,
+                                              previous[0] if crashed else None)
             for gone in interrupted:
                 seq = conn.execute("SELECT coalesce(max(seq), 0) + 1 FROM transitions "
                                    "WHERE mission_id = ?", (gone.mission_id,)).fetchone()[0]
                 conn.execute("UPDATE missions SET state = 'interrupted', updated_wall = ? "
                              "WHERE id = ?", (now, gone.mission_id))
+                outcome = outcomes.get(gone.mission_id, {})
+                reason = INTERRUPTED_REASON + (f"; {outcome['outcome']}" if outcome else "")
                 _insert_transition(conn, run_id, gone.mission_id, seq, None, now, "state",
                                    "interrupted", None, _fields_json(
-                                       {"reason": INTERRUPTED_REASON, "found_by_run": run_id}))
+                                       {"reason": reason, "found_by_run": run_id,
+                                        **{k: v for k, v in outcome.items()
+                                           if k != "outcome"}}))
     except sqlite3.Error as exc:
         raise damaged_error(path, exc) from None
-    return run_id, interrupted
+    return run_id, interrupted, start
+
+
+def _carry_over(conn: sqlite3.Connection, run_id: int, now: float, rules: RestartRules,
+                interrupted: list[Interrupted], continues: int | None
+                ) -> tuple[StartQueue, dict[str, dict[str, Any]]]:
+    """The queue a start with `rules` begins with, written as this run's missions (inside
+    the open's transaction). After a run that did not end (`continues`): each interrupted
+    mission by the policy (resume / return_to_source: a new mission of this run that
+    carries it on, first; abandon: none, the queue held), then the missions queued and
+    never started (each re-queued once: the old one `cancelled` with `requeued_as`); the
+    config's missions are not queued again. Else the config's missions. Returns the queue
+    and, per interrupted mission, what its `interrupted` transition records."""
+    from alpha_n_daemon.config import ConfigError
+    from alpha_n_daemon.runtime import resume
+
+    start = resume.StartQueue(continues_run=continues, checkpoint=rules.checkpoint)
+    outcomes: dict[str, dict[str, Any]] = {}
+    columns = "id, source, destination, wait_s, return_to_source, start_heading, origin"
+
+    def carried(row: tuple[Any, ...]) -> tuple[MissionConfig | None, str]:
+        raw = {"source": row[1], "destination": row[2], "wait_s": float(row[3]),
+               "return_to_source": bool(row[4]), "start_heading": row[5]}
+        try:
+            return rules.check(raw), ""
+        except ConfigError as exc:
+            return None, "; ".join(str(p) for p in exc.problems)
+
+    def add(mission: MissionConfig, origin: str, extra: dict[str, Any],
+            plan: resume.ResumePlan | None = None, requeued_from: str | None = None) -> str:
+        position = len(start.entries)
+        mission_id = resume.new_mission_id(position)
+        _insert_mission(conn, run_id, mission_id, position, mission.source,
+                        mission.destination, float(mission.wait_s), mission.return_to_source,
+                        mission.start_heading, origin, now)
+        _insert_transition(conn, run_id, mission_id, 1, None, now, "state", "queued", None,
+                           _fields_json({"source": mission.source,
+                                         "destination": mission.destination,
+                                         "wait_s": mission.wait_s,
+                                         "return_to_source": mission.return_to_source,
+                                         "start_heading": mission.start_heading,
+                                         "origin": origin, "position": position, **extra}))
+        start.entries.append(resume.StartEntry(mission_id, position, mission, origin, now,
+                                               plan, requeued_from))
+        return mission_id
+
+    def steps_of(mission_id: str) -> list[resume.Step]:
+        return [resume.Step(kind, name, loop_t, wall_t, json.loads(text))
+                for kind, name, loop_t, wall_t, text in conn.execute(
+                    "SELECT kind, name, loop_t, wall_t, fields_json FROM transitions "
+                    "WHERE mission_id = ? ORDER BY seq", (mission_id,))]
+
+    def carry_on(old_id: str, mission: MissionConfig, origin: str, policy: str) -> str:
+        """A new mission of this run that carries `old_id` on (resume.plan_resume)."""
+        checkpoint = rules.checkpoint
+        crash_t = checkpoint.t if checkpoint is not None and \
+            checkpoint.mission == old_id else None
+        progress = resume.progress_of(steps_of(old_id), crash_t)
+        plan = resume.plan_resume(old_id, progress, policy, float(mission.wait_s),
+                                  checkpoint)
+        return add(mission, origin, {"resumes": old_id, "on_restart": policy,
+                                     **plan.fields()}, plan=plan)
+
+    for gone in interrupted:
+        row = conn.execute(f"SELECT {columns} FROM missions WHERE id = ?",
+                           (gone.mission_id,)).fetchone()
+        mission, problem = carried(row)
+        policy = rules.policy
+        if problem:
+            outcomes[gone.mission_id] = {"on_restart": policy, "outcome": (
+                f"not carried on: it does not fit this config ({problem})")}
+            continue
+        assert mission is not None
+        if policy == "abandon":
+            outcomes[gone.mission_id] = {"on_restart": policy, "outcome": (
+                "abandoned (on_restart = abandon): the robot was left where it stood")}
+            start.hold = (f"mission {gone.mission_id} was abandoned after a restart "
+                          "(on_restart = abandon): the robot stands where it stopped")
+            continue
+        new_id = carry_on(gone.mission_id, mission, row[6], policy)
+        outcomes[gone.mission_id] = {"on_restart": policy, "resumed_as": new_id,
+                                     "outcome": f"on_restart = {policy}: carried on as "
+                                                f"mission {new_id} of run {run_id}"}
+    start.outcomes = [(m, o["outcome"]) for m, o in outcomes.items()]
+    if continues is None and not interrupted:
+        for mission in rules.missions:
+            add(mission, "config", {})
+        return start, outcomes
+    never = conn.execute(f"SELECT {columns} FROM missions WHERE state = 'queued' AND "
+                         "run_id < ? ORDER BY run_id, position", (run_id,)).fetchall()
+    for row in never:
+        mission, problem = carried(row)
+        if mission is not None:
+            steps = steps_of(row[0])
+            queued = steps[0].fields if steps and steps[0].name == "queued" else {}
+            if "resumes" in queued:  # it was to carry on an interrupted one: it still is
+                new_id = carry_on(row[0], mission, row[6], str(queued.get("on_restart",
+                                                                          rules.policy)))
+            else:
+                new_id = add(mission, row[6], {"requeued_from": row[0]},
+                             requeued_from=row[0])
+            fields = {"reason": "re-queued after a restart", "requeued_as": new_id,
+                      "found_by_run": run_id}
+        else:
+            fields = {"reason": f"not re-queued after a restart: it does not fit this "
+                                f"config ({problem})", "found_by_run": run_id}
+        seq = conn.execute("SELECT coalesce(max(seq), 0) + 1 FROM transitions "
+                           "WHERE mission_id = ?", (row[0],)).fetchone()[0]
+        _insert_transition(conn, run_id, row[0], seq, None, now, "state", "cancelled", None,
+                           _fields_json(fields))
+    return start, outcomes
 
 
 def _insert_transition(conn: sqlite3.Connection, _run_id: int, mission_id: str, seq: int,

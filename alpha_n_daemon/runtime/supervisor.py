@@ -35,6 +35,16 @@ final report could not be written, the journal lost records); otherwise 0 when a
 stop (a signal: a service stopped by systemd is not a failed unit, whatever its missions
 did; they are in the report), 0 when the missions ended and every one completed, 6 when
 the missions ended and one of them failed.
+
+The control API (api/: the socket `alpha-n run` binds when `[runtime] control_api` is on)
+is one more task, `control_api`, on the same loop. With it the executor's queue never ends
+(it waits for submitted missions), so the daemon exits only when asked to (0) or on a
+fault (1). With or without it, the report is rewritten after each mission, and at the end.
+
+A run that carries on a crashed one (the journal's start queue says so; runtime/resume.py,
+docs/resume.md) starts the localizer from the robot's last pose checkpoint (or the
+journal's last verification), with the calibration it had learned, and in simulation puts
+the simulated world where the killed daemon's robot stood.
 """
 
 from __future__ import annotations
@@ -47,7 +57,7 @@ import threading
 from collections.abc import Awaitable, Callable
 from pathlib import Path
 from types import TracebackType
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import structlog
 
@@ -62,6 +72,13 @@ from alpha_n_daemon.runtime.devices import Devices, build_devices, metres_per_co
 from alpha_n_daemon.runtime.journal import Journal
 from alpha_n_daemon.runtime.logging import MissionContext
 from alpha_n_daemon.runtime.notify import SystemdNotifier
+from alpha_n_daemon.runtime.resume import (
+    Checkpointer,
+    Estimate,
+    restore_calibration,
+    restore_world,
+    start_estimate,
+)
 from alpha_n_daemon.runtime.workers import DeviceWorker
 from alpha_n_daemon.tasks.camera import CameraTask
 from alpha_n_daemon.tasks.executor import PathExecutor
@@ -69,6 +86,9 @@ from alpha_n_daemon.tasks.imu import GyroIntegrator
 from alpha_n_daemon.tasks.localization import Localizer
 from alpha_n_daemon.tasks.motor import SpeedLoop
 from alpha_n_daemon.tasks.rfid import RfidPoller
+
+if TYPE_CHECKING:
+    from alpha_n_daemon.api.listener import ControlSocket
 
 log = structlog.get_logger("supervisor")
 
@@ -180,12 +200,17 @@ class Daemon:
     def __init__(self, cfg: AlphaNConfig, report_path: str | Path | None = None,
                  context: MissionContext | None = None,
                  devices_factory: Callable[..., Devices] = build_devices,
-                 signals: StopSignals | None = None, journal: Journal | None = None):
+                 signals: StopSignals | None = None, journal: Journal | None = None,
+                 control: ControlSocket | None = None):
         self.cfg = cfg
         self.report_path = report_path
         #: the mission journal (opened by `alpha-n run`); the daemon closes it. None: none
         #: (the tests' and the experiments' in-process daemons)
         self.journal = journal
+        #: the control API's bound socket (bound by `alpha-n run` when `[runtime]
+        #: control_api` is on); the daemon serves it and removes it. With it the daemon
+        #: stays up when its queue is empty. None: no API
+        self.control = control
         self.context = context or MissionContext()
         self.devices_factory = devices_factory
         self.notifier = SystemdNotifier()
@@ -203,6 +228,8 @@ class Daemon:
         #                      journal records were lost
         self._missions_failed = False
         self._tasks_started = False  # an error before this is a start-up failure
+        #: the pose checkpoints, with a journal (runtime/resume.py)
+        self._checkpointer: Checkpointer | None = None
         self.exit_code = exit_codes.OK
 
     # ------------------------------------------------------------------ control
@@ -247,6 +274,8 @@ class Daemon:
                 if self.journal is not None:  # closed last, after every device
                     stack.callback(self._close_journal, self.journal)
                     self.journal.run_extra(self._report_extra())  # the map, from the start
+                if self.control is not None:  # (its task removes it first; this if none ran)
+                    stack.callback(self.control.close)
                 devices = None
                 if not signals.received:  # else: during `alpha-n run`'s start-up, build nothing
                     # A signal while the drivers are built is recorded and acted on below:
@@ -305,7 +334,9 @@ class Daemon:
                 group.create_task(self._wait_for_stop(), name="stopper")
                 self.notifier.ready()
                 log.info("daemon_started", backend=self.cfg.runtime.backend,
-                         tasks=[t[0] for t in tasks], missions=len(self.cfg.missions))
+                         tasks=[t[0] for t in tasks], missions=len(self.cfg.missions),
+                         control_socket=None if self.control is None
+                         else str(self.control.path))
         except* _StopRequested:
             log.info("daemon_stopping", reason=self._stop_reason)
         except* TaskFailed as group:
@@ -321,13 +352,24 @@ class Daemon:
         # factory that did not record one gets it computed here, once.
         begin = devices.start if devices.start is not None else start_pose(cfg, self.map)
         start = Pose(begin.x, begin.y, begin.heading_rad, loop.time())
+        localization = cfg.localization
+        resumed = self._carry_on(devices, begin.heading_rad)  # after a crash: where it is
+        if resumed is not None:
+            start = Pose(resumed.x, resumed.y, resumed.theta, loop.time())
+            localization = localization.model_copy(update={
+                "initial_position_sigma_m": resumed.sigma_m,
+                "initial_heading_sigma_deg": resumed.sigma_heading_deg})
         self.speed_loop = SpeedLoop(devices.motors, devices.motor_worker, cfg.motors, self.bus,
                                     cfg.runtime.loop_lag_warn_ms / 1e3)
         localizer = Localizer(self.bus, self.map, start,
                               metres_per_count(cfg, devices.motors.counts_per_wheel_rev),
-                              cfg.robot.track_width_m, cfg.rfid, cfg.localization,
+                              cfg.robot.track_width_m, cfg.rfid, localization,
                               GyroModel.from_config(cfg.imu) if devices.gyro is not None
                               else None, 1.0 / cfg.imu.rate_hz)
+        if resumed is not None and resumed.calibration is not None:
+            terms = restore_calibration(localizer, resumed.calibration)
+            log.info("calibration_restored", terms=terms,
+                     detail="what the pose filter had learned before the restart")
         self.rfid_poller = RfidPoller(devices.rfid, devices.rfid_worker, cfg.rfid, self.bus)
         camera = CameraTask(devices.camera, devices.camera_worker, devices.detector,
                             devices.detector_worker, self.bus,
@@ -343,13 +385,26 @@ class Daemon:
             from alpha_n_daemon.drivers.sim.observer import SimMissionObserver
 
             observer = SimMissionObserver(devices.world, self.bus.pose)
+        if self.journal is not None:  # the pose checkpoints a restart starts from
+            self._checkpointer = Checkpointer(self.journal.path.parent, self.journal.run_id,
+                                              devices.world, localizer, self.journal)
         self.executor = PathExecutor(cfg, self.map, self.bus, self.context, observer,
-                                     self.journal)
+                                     self.journal, stays_up=self.control is not None,
+                                     on_finished=self._mission_finished,
+                                     checkpoint=self._checkpointer)
         gyro_tasks: list[tuple[str, Callable[[], Awaitable[object]], bool]] = []
         if devices.gyro is not None and devices.gyro_worker is not None:
             integrator = GyroIntegrator(devices.gyro, devices.gyro_worker, cfg.imu.rate_hz,
                                         self.bus)
             gyro_tasks.append(("imu", integrator.run, True))
+        api_tasks: list[tuple[str, Callable[[], Awaitable[object]], bool]] = []
+        if self.control is not None:
+            from alpha_n_daemon.api.server import ControlServer, DaemonParts
+
+            server = ControlServer(self.control, DaemonParts(
+                cfg, self.bus, self.executor, self.emergency_stop, self.speed_loop, camera,
+                virtual_time=getattr(loop, "virtual_time", False)))
+            api_tasks.append(("control_api", server.run, True))
         return gyro_tasks + [
             ("motor", self.speed_loop.run, True),
             ("localization", localizer.run, True),
@@ -357,7 +412,32 @@ class Daemon:
             ("camera", camera.run, True),
             ("executor", self._run_missions, False),
             ("housekeeping", self._housekeeping, True),
-        ]
+        ] + api_tasks
+
+    def _carry_on(self, devices: Devices, default_theta: float) -> Estimate | None:
+        """A run that carries on a crashed one (the journal's start queue says so;
+        runtime/resume.py): in simulation the world is put where the killed daemon's robot
+        stood; the localizer starts from the robot's last checkpoint, or what the journal
+        knows, with its uncertainty (resume.Estimate). None: an ordinary start."""
+        start = self.journal.start if self.journal is not None else None
+        if start is None or start.continues_run is None:
+            return None
+        assert self.journal is not None
+        state_dir = self.journal.path.parent
+        if devices.world is not None:
+            placed = restore_world(devices.world, state_dir)
+            if placed is not None:
+                log.info("sim_world_restored", x=round(placed[0], 3), y=round(placed[1], 3),
+                         theta=round(placed[2], 3), detail="where the killed run left it")
+        estimate = start_estimate(start, self.map, self.cfg.localization.search_sigmas,
+                                  default_theta)
+        if estimate is not None:
+            log.warning("start_pose_from_restart", x=round(estimate.x, 3),
+                        y=round(estimate.y, 3), theta=round(estimate.theta, 3),
+                        sigma_m=round(estimate.sigma_m, 3),
+                        sigma_heading_deg=round(estimate.sigma_heading_deg, 1),
+                        source=estimate.source, continues_run=start.continues_run)
+        return estimate
 
     async def _guard(self, name: str, work: Callable[[], Awaitable[object]], forever: bool) -> None:
         try:
@@ -377,8 +457,7 @@ class Daemon:
 
     async def _run_missions(self) -> None:
         assert self.executor is not None
-        results = await self.executor.run()
-        self._write_report(final=False)
+        results = await self.executor.run()  # with the control API: runs until stopped
         self._missions_failed = any(r.status != "completed" for r in results)
         if self.cfg.runtime.exits_when_done:
             self.request_stop(MISSIONS_DONE)
@@ -393,6 +472,9 @@ class Daemon:
                  failed=sum(r.status != "completed" for r in results),
                  virtual_time_paced=pace is not None)
         await asyncio.Event().wait()
+
+    def _mission_finished(self, _entry: object) -> None:
+        self._write_report(final=False)  # the report is up to date after each mission
 
     async def _housekeeping(self) -> None:
         """systemd watchdog pings while the speed loop is alive; periodic telemetry."""
@@ -422,6 +504,8 @@ class Daemon:
         self.notifier.stopping()
         self.emergency_stop("shutdown")
         self._write_report(final=True)
+        if self._checkpointer is not None:
+            self._checkpointer.close()
         return False  # never swallows the error
 
     async def _close_device(self, name: str, close: Callable[[], object],

@@ -4,6 +4,7 @@ early to aim a periodic task's timer."""
 from __future__ import annotations
 
 import asyncio
+import itertools
 from collections import deque
 
 import numpy as np
@@ -34,10 +35,14 @@ class PeriodStats:
     def __len__(self) -> int:
         return len(self._errors)
 
-    def summary_ms(self) -> dict[str, float]:
+    def summary_ms(self, last: int | None = None) -> dict[str, float]:
+        """`last`: of the newest that many samples only (cheap enough for a status query
+        on the loop; the whole 50,000 cost a few milliseconds)."""
         if not self._errors:
             return {"n": 0, "p50_ms": 0.0, "p99_ms": 0.0, "max_ms": 0.0}
-        a = np.asarray(self._errors) * 1e3
+        errors = self._errors if last is None or last >= len(self._errors) else \
+            list(itertools.islice(reversed(self._errors), last))
+        a = np.asarray(errors) * 1e3
         return {"n": int(a.size), "p50_ms": float(np.percentile(a, 50)),
                 "p99_ms": float(np.percentile(a, 99)), "max_ms": float(a.max()),
                 "overruns": self.overruns}

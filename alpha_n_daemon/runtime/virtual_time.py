@@ -19,8 +19,9 @@ wait for; jumping from timer to timer would keep a core busy forever for no simu
 purpose. `pace_real_time()` switches the loop to real-time pacing: each wait is slept for
 real (signals and other I/O still wake it at once) and the virtual clock then moves by the
 time waited, so the same tasks tick at their real rates and the clock still only moves
-while the loop waits. The supervisor switches once the missions are done; there is no way
-back (nothing deterministic is left to run).
+while the loop waits. The supervisor switches once the missions are done; with the control
+API on, the executor switches back to jumping while a submitted mission is driven
+(`pace_real_time(False)`) and to pacing again when it waits for commands.
 """
 
 from __future__ import annotations
@@ -90,9 +91,10 @@ class VirtualTimeLoop(asyncio.SelectorEventLoop):
         self.paced = False  # waits are slept for real (see pace_real_time)
         self._selector: selectors.BaseSelector = _JumpingSelector(real, self)
 
-    def pace_real_time(self) -> None:
-        """From now on sleep each wait for real instead of jumping (an idle daemon)."""
-        self.paced = True
+    def pace_real_time(self, paced: bool = True) -> None:
+        """From now on sleep each wait for real instead of jumping (an idle daemon);
+        `paced=False` goes back to jumping."""
+        self.paced = paced
 
     def time(self) -> float:
         return self._virtual_now
