@@ -102,7 +102,7 @@ class MissionTrack:
             self.tag_misses.append({"tag": tag, "kind": "node" if node else "corridor",
                                     "t": t, "x": _r(pose.x), "y": _r(pose.y),
                                     "sigma_m": fields.get("sigma_m")})
-            if node:  # a missed node tag always starts a relocation
+            if node or fields.get("searching"):  # a relocation starts (a node's always)
                 self._close_scan(None, t, pose)
                 self._scan = {"missed": tag, "t": t, "start": _xy(pose), "centre": None,
                               "axis_deg": None, "region_m": None, "sweep_start": None}

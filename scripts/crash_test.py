@@ -62,7 +62,8 @@ from alpha_n_daemon.runtime.resume import (  # noqa: E402
 MISSIONS = (("A", "F", 30.0), ("A", "C", 20.0))
 #: the missions' virtual time, a little over (the kill moments are drawn in it)
 VIRTUAL_S = 330.0
-#: the share of kills at a random instant of the start-up, and how long that lasts
+#: the share of kills at a random instant of the start-up, and how long that lasts (at
+#: most: a start-up kill lands at the run's first pose checkpoint if that comes first)
 STARTUP_KILLS = 0.1
 STARTUP_S = 1.5
 RUN_TIMEOUT_S = 240.0
@@ -92,9 +93,31 @@ def _last_run_id(journal: Path) -> int:
     return 0 if run is None else run.id
 
 
+#: started instead of `python -m alpha_n_daemon` for an "exact" kill: the daemon SIGKILLs
+#: itself as its virtual clock passes the moment (argv[1]), so the kill lands on the same
+#: simulated instant on any machine (what the journal's writer thread had committed by
+#: then still depends on the machine)
+EXACT_KILLER = """
+import os, signal, sys
+from alpha_n_daemon.runtime import virtual_time
+moment = float(sys.argv.pop(1))
+advance = virtual_time.VirtualTimeLoop.advance
+def advance_then_die(self, seconds):
+    advance(self, seconds)
+    if self.time() >= moment:
+        os.kill(os.getpid(), signal.SIGKILL)
+virtual_time.VirtualTimeLoop.advance = advance_then_die
+from alpha_n_daemon.cli import main
+sys.exit(main(sys.argv[1:]))
+"""
+
+
 @dataclass
 class Kill:
-    planned: str  # "start-up" | "virtual"
+    #: "start-up": a wall-clock instant after the start; "virtual": from outside, once the
+    #: pose checkpoint shows the run's virtual clock past `at` (lands a little later, by
+    #: the machine's speed); "exact": by the daemon itself at `at` (deterministic)
+    planned: str
     at: float  # wall seconds after the start, or virtual seconds of the run
     killed: bool = False
     phase: str | None = None  # the machine's phase at the last checkpoint
@@ -102,29 +125,39 @@ class Kill:
     virtual_t: float | None = None
     journal_ok: bool | None = None
     report_ok: bool | None = None
+    exit_code: int | None = None  # the start's, when it ended before its kill
 
 
-def _daemon(cfg: Path, log: Path, report: Path | None = None) -> subprocess.Popen[bytes]:
-    args = [sys.executable, "-m", "alpha_n_daemon", "run", "--config", str(cfg),
-            "--log-format", "json"]
+def _daemon(cfg: Path, log: Path, report: Path | None = None,
+            die_at: float | None = None) -> subprocess.Popen[bytes]:
+    start = ["-m", "alpha_n_daemon"] if die_at is None else ["-c", EXACT_KILLER, str(die_at)]
+    args = [sys.executable, *start, "run", "--config", str(cfg), "--log-format", "json"]
     if report is not None:
         args += ["--report", str(report)]
     with log.open("ab") as out:
         return subprocess.Popen(args, stdout=out, stderr=subprocess.STDOUT, cwd=REPO)
 
 
-def run_and_kill(cfg: Path, state: Path, kill: Kill, log: Path) -> Kill:
-    """One start, SIGKILLed at `kill`'s moment (if it has not ended by then)."""
+def run_and_kill(cfg: Path, state: Path, kill: Kill, log: Path,
+                 report: Path | None = None) -> Kill:
+    """One start, SIGKILLed at `kill`'s moment (if it has not ended by then: it then
+    wrote `report`, when given)."""
     run_id = _last_run_id(state / JOURNAL_FILE) + 1
     checkpoint = state / CHECKPOINT_FILE
     began = time.monotonic()
-    proc = _daemon(cfg, log)
+    proc = _daemon(cfg, log, report, kill.at if kill.planned == "exact" else None)
     try:
         while proc.poll() is None:
             if time.monotonic() - began > RUN_TIMEOUT_S:
                 raise RuntimeError(f"{cfg}: the daemon did not end in {RUN_TIMEOUT_S:g} s")
-            if kill.planned == "start-up":
-                due = time.monotonic() - began >= kill.at
+            if kill.planned == "exact":
+                due = False
+            elif kill.planned == "start-up":  # ... or once the run has begun moving (a
+                # fast machine starts up in less than STARTUP_S: the kill would land in
+                # the middle of a mission, at a moment that depends on the machine)
+                doc = SlotFile.read(checkpoint)
+                due = time.monotonic() - began >= kill.at or (
+                    doc is not None and doc.get("run") == run_id)
             else:
                 doc = SlotFile.read(checkpoint)
                 due = doc is not None and doc.get("run") == run_id and doc["t"] >= kill.at
@@ -134,6 +167,10 @@ def run_and_kill(cfg: Path, state: Path, kill: Kill, log: Path) -> Kill:
                 kill.killed = proc.returncode == -signal.SIGKILL
                 break
             time.sleep(0.002)
+        if kill.planned == "exact":
+            kill.killed = proc.returncode == -signal.SIGKILL
+        if not kill.killed:
+            kill.exit_code = proc.returncode
     finally:
         if proc.poll() is None:
             proc.kill()
@@ -248,7 +285,7 @@ class RunResult:
 
 
 def crash_run(index: int, seed: int, kills: int, policy: str, base: Path,
-              lose_checkpoint: bool = False) -> RunResult:
+              lose_checkpoint: bool = False, exact: bool = False) -> RunResult:
     rng = random.Random(seed * 100_003 + index)
     result = RunResult(index, 100 + index)
     began = time.monotonic()
@@ -258,12 +295,14 @@ def crash_run(index: int, seed: int, kills: int, policy: str, base: Path,
         cfg = write_config(folder, result.sim_seed, policy)
         state = folder / "state"
         log = folder / "daemon.log"
+        report = folder / "report.json"
         result.kills = []
         for _ in range(kills):
             kill = (Kill("start-up", round(rng.uniform(0.0, STARTUP_S), 3))
                     if rng.random() < STARTUP_KILLS
-                    else Kill("virtual", round(rng.uniform(0.0, VIRTUAL_S), 2)))
-            run_and_kill(cfg, state, kill, log)
+                    else Kill("exact" if exact else "virtual",
+                              round(rng.uniform(0.0, VIRTUAL_S), 2)))
+            run_and_kill(cfg, state, kill, log, report)
             if kill.killed and lose_checkpoint:  # a power cut that lost it: the journal only
                 (state / CHECKPOINT_FILE).unlink(missing_ok=True)
             if kill.killed:
@@ -273,12 +312,13 @@ def crash_run(index: int, seed: int, kills: int, policy: str, base: Path,
                     kill.report_ok = code == 0 and "missions" in json.loads(out or "{}")
             result.kills.append(kill)
             if not kill.killed:
-                break  # it ended first: a later start would be a fresh one
+                break  # it ended first, and finished the work: a later start is a fresh one
         if result.kills[0].killed:
             break
         result.redraws += 1
-    report = folder / "report.json"
-    if any(k.killed for k in result.kills):  # the start that finishes the work
+    if result.kills and not result.kills[-1].killed:
+        result.final_exit = result.kills[-1].exit_code
+    elif result.kills:  # the start that finishes the work
         proc = _daemon(cfg, log, report)
         try:
             result.final_exit = proc.wait(RUN_TIMEOUT_S)
@@ -334,7 +374,7 @@ def crash_run(index: int, seed: int, kills: int, policy: str, base: Path,
 
 def describe(r: RunResult) -> str:
     kills = ", ".join(
-        (f"t={k.virtual_t:g} s {k.phase}" if k.planned == "virtual" else
+        (f"t={k.virtual_t:g} s {k.phase}" if k.planned in ("virtual", "exact") else
          f"start-up +{k.at:g} s") if k.killed else "ended before its kill" for k in r.kills)
     verdict = "ok" if not r.problems else "PROBLEMS: " + "; ".join(r.problems)
     return (f"run {r.index:3d} (sim seed {r.sim_seed}): killed at {kills}; "
@@ -353,6 +393,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--lose-checkpoint", action="store_true",
                         help="remove the pose checkpoint after each kill (as a power cut "
                              "may): the restart has only the journal's last verification")
+    parser.add_argument("--exact", action="store_true",
+                        help="the daemon kills itself at the virtual moment drawn (the same "
+                             "instant on any machine) instead of being killed from outside")
     parser.add_argument("--json", type=Path, help="write the figures and every run here")
     parser.add_argument("--keep", type=Path, help="keep the runs' folders here")
     args = parser.parse_args(argv)
@@ -362,7 +405,7 @@ def main(argv: list[str] | None = None) -> int:
     results: list[RunResult] = []
     with ThreadPoolExecutor(max(1, args.workers)) as pool:
         futures = [pool.submit(crash_run, i, args.seed, args.kills, args.policy, base,
-                               args.lose_checkpoint) for i in range(args.runs)]
+                               args.lose_checkpoint, args.exact) for i in range(args.runs)]
         for future in futures:
             results.append(future.result())
             print(describe(results[-1]), flush=True)
@@ -379,7 +422,7 @@ def main(argv: list[str] | None = None) -> int:
             outcomes[key] = outcomes.get(key, 0) + n
     figures = {
         "runs": len(results), "policy": args.policy, "kills_per_run": args.kills,
-        "checkpoint_lost": args.lose_checkpoint,
+        "checkpoint_lost": args.lose_checkpoint, "exact_kills": args.exact,
         "kills": sum(k.killed for k in kills),
         "ended_before_their_kill": sum(not k.killed for k in kills),
         "redrawn_after_ending_first": sum(r.redraws for r in results),

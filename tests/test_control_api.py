@@ -86,7 +86,8 @@ def test_a_mission_submitted_while_another_runs_is_queued_behind_it(daemon, tmp_
     assert status["mission"]["id"] == first_id
     assert status["mission"]["progress"]["route"] == ["A", "D", "E", "F"]
     assert status["queue"] == {"queued": 1, "next": second["mission"]["id"]}
-    assert status["pose"]["sigma_m"] is not None and status["last_node"] == "A"
+    # (the simulated robot drives on in virtual time meanwhile: it may have passed D)
+    assert status["pose"]["sigma_m"] is not None and status["last_node"] in ("A", "D", "E")
 
     # Cancelling the queued one takes it out of the queue; the running one drives on.
     cancelled = client.cancel(second["mission"]["id"])

@@ -56,6 +56,7 @@ class Robot:
         self.resets: list[str] = []
         self.steps: list[MissionStep] = []
         self.phases: list[str] = []
+        self.cov = COV  # the estimate's covariance the machine is shown
 
     def tags(self) -> list[tuple[str, float, float]]:
         out = [(n.id, *self.map.position_m(n.id)) for n in self.map.nodes if n.tagged]
@@ -80,7 +81,7 @@ class Robot:
 
     def inputs(self, machine: MissionMachine) -> MissionInputs:
         report = ObstacleReport(self.path, None, (), self.t, 0.0, self.t)
-        return MissionInputs(self.t, Pose(self.x, self.y, self.theta, self.t, COV,
+        return MissionInputs(self.t, Pose(self.x, self.y, self.theta, self.t, self.cov,
                                           self.travelled),
                              (0.0, 0.0), report, self.observations(machine), self.travelled)
 
@@ -201,6 +202,19 @@ def test_a_missed_corridor_tag_is_counted_and_the_robot_drives_on() -> None:
     assert r.corridor_tags_missed == ["c1-1"] and r.tags_missed == []
     assert r.tags_expected == 4 and r.tags_first_pass == 3  # c0-1, B, c1-1 (missed), C
     assert r.visited == ["A", "B", "C"]
+
+
+def test_an_ordinary_mission_drives_past_a_missed_corridor_tag_however_unsure() -> None:
+    # 5 deg of heading sigma is a robot without a gyro after a turn-around: it drives on
+    # (only a mission carried on after a restart searches: tests/test_resume.py)
+    raw = line_floor(map={"tag_spacing_m": 2.0}, mission={"return_to_source": False})
+    machine, robot, _ = machine_for(raw)
+    robot.cov = COV[:5] + (math.radians(5.0) ** 2,)
+    robot.readable = lambda tag, m: tag != "c0-1"
+    robot.run(machine)
+    r = machine.result
+    assert r.status == "completed" and r.relocations == 0
+    assert r.corridor_tags_missed == ["c0-1"]
 
 
 def test_a_scan_that_finds_a_corridor_tag_rejoins_the_route_at_its_nearer_end() -> None:

@@ -30,15 +30,21 @@ from typing import Any
 import pytest
 
 from alpha_n_daemon.config import ConfigError, MissionConfig, check_mission
+from alpha_n_daemon.drivers.sim.world import SimWorld
 from alpha_n_daemon.journal_report import JournalReader, mission_result
+from alpha_n_daemon.messages import Pose
 from alpha_n_daemon.mission.machine import MissionMachine
 from alpha_n_daemon.mission_report import MissionResult
 from alpha_n_daemon.planning import FloorMap
 from alpha_n_daemon.runtime.journal import JOURNAL_FILE, Journal
 from alpha_n_daemon.runtime.resume import (
     CHECKPOINT_FILE,
+    MIN_SIGMA_HEADING_DEG,
+    MIN_SIGMA_M,
+    MOTION_AFTER_CHECKPOINT_S,
     SIM_WORLD_FILE,
     Checkpoint,
+    Checkpointer,
     Progress,
     RestartRules,
     ResumePlan,
@@ -47,6 +53,7 @@ from alpha_n_daemon.runtime.resume import (
     plan_resume,
     progress_of,
     read_checkpoint,
+    restore_world,
 )
 from alpha_n_daemon.runtime.supervisor import Daemon
 from alpha_n_daemon.runtime.virtual_time import VirtualTimeLoop
@@ -151,6 +158,55 @@ def test_plan_resume_takes_the_newer_of_the_checkpoint_and_the_journal() -> None
                                                       "return_to_source")
     assert plan_resume("1-x", Progress(mode="resume"), "return_to_source", 30.0,
                        None).mode == "resume"  # carried on before: it keeps its mode
+
+
+def test_a_checkpoint_taken_in_a_turn_starts_a_restart_uncertain_by_the_turn() -> None:
+    # written 20 ms after its estimate, in a turn at 1.5 rad/s: carried on by those 20 ms,
+    # its heading sigma grown by MOTION_AFTER_CHECKPOINT_S of the turn (lag and coast)
+    turning = Checkpoint(1, "1-x", "following", 50.0, 99.0, 1.0, 2.0, 0.5, 0.01, 0.002,
+                         None, yaw_rate_rps=1.5, speed_mps=0.0, age_s=0.02)
+    (x, y, theta), sigma, sigma_heading = turning.start()
+    assert (x, y) == (1.0, 2.0) and theta == pytest.approx(0.5 + 1.5 * 0.02)
+    assert sigma == MIN_SIGMA_M
+    assert sigma_heading == pytest.approx(math.degrees(math.hypot(
+        0.002, 1.5 * MOTION_AFTER_CHECKPOINT_S)))
+    assert sigma_heading > 8.0
+    driving = Checkpoint(1, "1-x", "following", 50.0, 99.0, 1.0, 2.0, 0.0, 0.01, 0.002,
+                         None, yaw_rate_rps=0.0, speed_mps=0.5, age_s=0.02)
+    (x, y, _), sigma, sigma_heading = driving.start()
+    assert x == pytest.approx(1.01) and y == 2.0
+    assert sigma == pytest.approx(max(MIN_SIGMA_M, math.hypot(0.01, 0.05)))
+    assert sigma_heading == MIN_SIGMA_HEADING_DEG
+    # an old checkpoint, without the motion: as before
+    assert Checkpoint.from_doc({"run": 1, "t": 1.0, "wall": 2.0, "x": 0.0, "y": 0.0,
+                                "theta": 0.0, "sigma_m": 0.0, "sigma_heading_rad": 0.0}
+                               ).start() == ((0.0, 0.0, 0.0), MIN_SIGMA_M,
+                                             MIN_SIGMA_HEADING_DEG)
+
+
+def test_the_checkpointer_records_the_motion_and_the_world_coasts_on_restore(
+        tmp_path) -> None:
+    class World:  # what the checkpointer and restore_world use of the simulated world
+        t, x, y, theta, motor_tau_s = 0.0, 0.0, 0.0, 0.0, 0.06
+
+        def ground_velocity(self):
+            return 0.0, 1.5
+
+        coast = SimWorld.coast
+
+    world = World()
+    checkpointer = Checkpointer(tmp_path, 1, world)
+    for k in range(3):  # a turn at 1.5 rad/s, estimates 20 ms apart, each 20 ms old
+        pose = Pose(0.0, 0.0, 0.03 * k, 0.02 * k)
+        checkpointer("1-x", "following", pose, 0.02 * k + 0.02)
+    checkpointer.close()
+    doc = read_checkpoint(tmp_path)
+    assert doc is not None
+    assert doc.yaw_rate_rps == pytest.approx(1.5) and doc.age_s == pytest.approx(0.02)
+    assert doc.speed_mps == pytest.approx(0.0)
+    restored = restore_world(world, tmp_path)
+    assert restored is not None
+    assert restored[2] == pytest.approx(1.5 * 0.06)  # it turned on as it coasted
 
 
 # --------------------------------------------------------------------------- the start queue
@@ -419,6 +475,49 @@ def test_resume_on_the_way_finds_the_nearest_tag_then_delivers_once() -> None:
     assert (robot.x, robot.y) == pytest.approx((0.0, 0.0), abs=0.05)
 
 
+def test_resumed_with_the_heading_unknown_it_searches_for_a_missed_corridor_tag() -> None:
+    # killed in a turn: the restart's scan finds A, but one tag gives no heading; the
+    # first corridor tag passed unread is searched for (its read and A's fix the heading)
+    machine, robot = resumed_machine(plan("going", leg=("A", "B"), last="A"), x=0.0,
+                                     map={"tag_spacing_m": 2.0},
+                                     mission={"return_to_source": False})
+    robot.cov = (1e-4, 0.0, 1e-4, 0.0, 0.0, math.radians(5.0) ** 2)
+    robot.readable = lambda tag, m: tag != "c0-1" or m.phase == "relocating"
+    robot.run(machine)
+    r = machine.result
+    assert r.status == "completed", r.failure
+    assert r.corridor_tags_missed == ["c0-1"]
+    assert [s["missed"] for s in r.relocation_scans] == ["A", "c0-1"]  # restart, then it
+    assert r.relocation_scans[1]["found"] == "c0-1"
+    (miss,) = fields(robot, "corridor_tag_missed")
+    assert miss["searching"] and miss["detail"].startswith("searching for it")
+    # known to 2.5 deg: driven past, as in any mission
+    machine, robot = resumed_machine(plan("going", leg=("A", "B"), last="A"), x=0.0,
+                                     map={"tag_spacing_m": 2.0},
+                                     mission={"return_to_source": False})
+    robot.cov = (1e-4, 0.0, 1e-4, 0.0, 0.0, math.radians(2.5) ** 2)
+    robot.readable = lambda tag, m: tag != "c0-1"
+    robot.run(machine)
+    assert machine.result.status == "completed"
+    assert [s["missed"] for s in machine.result.relocation_scans] == ["A"]
+
+
+def test_a_corridor_tag_searched_for_and_not_found_is_driven_past() -> None:
+    # a corridor tag is never required (it may be gone): one sweep, then on
+    machine, robot = resumed_machine(plan("going", leg=("A", "B"), last="A"), x=0.0,
+                                     map={"tag_spacing_m": 2.0},
+                                     mission={"return_to_source": False})
+    robot.cov = (1e-4, 0.0, 1e-4, 0.0, 0.0, math.radians(5.0) ** 2)
+    robot.readable = lambda tag, m: tag != "c0-1"
+    robot.run(machine)
+    r = machine.result
+    assert r.status == "completed", r.failure
+    assert r.relocation_scans[1]["missed"] == "c0-1" and r.relocation_scans[1]["found"] is None
+    (gave_up,) = fields(robot, "corridor_search_gave_up")
+    assert gave_up["tag"] == "c0-1" and gave_up["rounds"] == 1
+    assert r.visited[-2:] == ["B", "C"]  # on to the corridor's end, and the destination
+
+
 def test_resume_while_waiting_waits_what_is_left_and_never_delivers_again() -> None:
     machine, robot = resumed_machine(plan("waiting", delivered=True, last="C",
                                           wait_left=2.0), x=8.0)
@@ -595,8 +694,9 @@ def _crash_module() -> Any:
 
 
 def test_three_sigkills_at_seeded_moments_then_every_mission_completes_once(tmp_path) -> None:
-    """`alpha-n run` killed three times (virtual moments drawn with a seed) and restarted
-    on the same state directory each time, then left to finish."""
+    """`alpha-n run` killed three times (virtual moments drawn with a seed; the daemon
+    kills itself there, so the kills land on the same simulated instants on any machine)
+    and restarted on the same state directory each time, then left to finish."""
     crash = _crash_module()
     rng = random.Random(14)
     cfg = crash.write_config(tmp_path, 7, "resume")
@@ -604,7 +704,7 @@ def test_three_sigkills_at_seeded_moments_then_every_mission_completes_once(tmp_
     moments = sorted(round(rng.uniform(5.0, 100.0), 1) for _ in range(3))
     kills = []
     for moment in moments:
-        kill = crash.run_and_kill(cfg, state, crash.Kill("virtual", moment), log)
+        kill = crash.run_and_kill(cfg, state, crash.Kill("exact", moment), log)
         assert kill.killed, kill
         assert crash.journal_opens(state / JOURNAL_FILE)
         code, out = crash.report_json(state)  # the killed run rebuilt from its journal

@@ -62,6 +62,17 @@ CLEAR_HYSTERESIS_M = 0.15
 #: lanes that find the tag are the ones that look close to a wall
 SCAN_WALL_MARGIN_M = 0.04
 SCAN_SIGMA_CAP_M = 0.1
+#: in a mission carried on after a restart, a corridor tag missed while the heading is this
+#: uncertain is searched for, not driven past: the restart's scan found one tag, which
+#: gives no heading (a turn about it leaves it where it is), so after a kill in a turn
+#: the error stays until a second tag is read, and drives the next tags out of reach (5
+#: deg puts the antenna 22 cm beside a tag 2.5 m on). (In an ordinary mission a heading
+#: that uncertain is a robot without a gyro after a turn-around, its true error a fraction
+#: of that: it drives on, as before.)
+SEARCH_MISSED_CORRIDOR_TAG_RAD = math.radians(3.0)
+#: such a search sweeps its region this many times at most; finding nothing (the tag may
+#: be gone: a corridor tag is never required) the robot drives on to the corridor's end
+CORRIDOR_SEARCH_ROUNDS = 1
 #: the side probe backs over the tag this slowly (a short chord, finely polled) ...
 PROBE_SPEED_MPS = 0.1
 #: ... at most this many times per pass, and only while the two sides are this far apart
@@ -166,6 +177,7 @@ class _Scan:
     search: ShuttleSearch
     sigma_m: float  # the position's standard deviation (largest direction) at the start
     region: tuple[float, float]  # (along, across) half-extents it must cover
+    fatal: bool = True  # finding nothing ends the mission (lost)
 
 
 class MissionMachine:
@@ -379,7 +391,7 @@ class MissionMachine:
             try:
                 return (yield from self._node_of(tag, goal))
             except TagMissed as again:  # the corridor's end node was missed in turn
-                tag = yield from self._relocate(again.node)
+                tag = yield from self._search_for(again.node)
 
     def _go_on(self, node: str, goal: str, heading: Heading | None,
                planned: list[str]) -> Flow:
@@ -505,13 +517,22 @@ class MissionMachine:
 
     def _recover(self, missed: str, goal: str) -> Flow:
         """Relocate until the robot stands on a verified node to plan from (each search
-        ends the mission if it finds nothing)."""
+        ends the mission if it finds nothing, but one for a corridor tag: the robot then
+        drives on to that corridor's end)."""
         while True:
-            found = yield from self._relocate(missed)
+            found = yield from self._search_for(missed)
             try:
                 return (yield from self._node_of(found, goal))
             except TagMissed as again:  # the corridor's end node was missed in turn
                 missed = again.node
+
+    def _search_for(self, missed: str) -> Flow:
+        """The relocation after `missed`; for a corridor tag a search that may find
+        nothing: the robot goes on from where the estimate puts that tag."""
+        if self.map.corridor_tag(missed) is None:
+            return (yield from self._relocate(missed))
+        found = yield from self._relocate(missed, max_rounds=CORRIDOR_SEARCH_ROUNDS)
+        return missed if found is None else found
 
     def _node_of(self, tag_id: str, goal: str) -> Flow:
         """The node to plan from after a scan found `tag_id`: the node itself, or for a
@@ -609,12 +630,24 @@ class MissionMachine:
         along = segment.progress(self._pose())[0]
         return along >= segment.length - ARRIVAL_TOLERANCE_M - 0.05
 
-    def _corridor_missed(self, tags: list[str]) -> None:
+    def _corridor_missed(self, tags: list[str], search: bool = False) -> None:
+        """Count and report corridor tags passed unread; `search`: after a restart, the
+        first of them is searched for (TagMissed) when the heading is too uncertain to
+        drive on."""
+        pose = self._pose()
+        lost_heading = (search and self.resume is not None
+                        and pose.sigma_theta > SEARCH_MISSED_CORRIDOR_TAG_RAD)
         for tag in tags:
             self.result.tags_expected += 1
             self.result.corridor_tags_missed.append(tag)
+            detail = ("searching for it: the heading is not known well enough to drive on"
+                      if lost_heading else "driving on")
             self._emit("corridor_tag_missed", "warning", tag=tag,
-                       sigma_m=round(self._pose().sigma_max(), 3), detail="driving on")
+                       sigma_m=round(pose.sigma_max(), 3),
+                       sigma_heading_deg=round(math.degrees(pose.sigma_theta), 2),
+                       searching=lost_heading, detail=detail)
+            if detail != "driving on":
+                raise TagMissed(tag)
 
     def _watch_corridor_tags(self) -> None:
         watch, segment = self._corridor, self._corridor_segment
@@ -624,7 +657,7 @@ class MissionMachine:
         antenna_along = segment.progress(pose)[0] + self.cfg.rfid.reader_offset_m
         margin = miss_margin_m(pose, segment.heading, self.cfg.rfid.read_range_m,
                                self.cfg.localization.miss_sigmas)
-        self._corridor_missed(watch.passed(antenna_along, margin))
+        self._corridor_missed(watch.passed(antenna_along, margin), search=True)
 
     def _await_tag(self, node_id: str) -> Flow:
         """Stopped on a node whose tag is still expected: give it a moment to be read, then
@@ -689,11 +722,12 @@ class MissionMachine:
 
     # ------------------------------------------------------------------ relocation
 
-    def _relocate(self, missed: str) -> Flow:
+    def _relocate(self, missed: str, max_rounds: int | None = None) -> Flow:
         """The paper's relocation: scan at >= 200 RPM until any known tag is read, for at
         most `relocation_timeout_s`, over the region where the tag can be; the pose is then
         re-seated on that tag. A tag read on the way back to where the missed one should
-        be ends the search too."""
+        be ends the search too. `max_rounds`: a search that may fail (a corridor tag's),
+        given up after that many sweeps of its region: None is returned."""
         rfid, robot = self.cfg.rfid, self.cfg.robot
         self._nodes.clear()
         self._corridor = None
@@ -718,7 +752,7 @@ class MissionMachine:
                                    robot.radius_m + SCAN_WALL_MARGIN_M
                                    + min(pose.sigma_max(), SCAN_SIGMA_CAP_M),
                                    turn_rate_rps=robot.turn_rate_rps)
-            self._scan = _Scan(missed, search, pose.sigma_max(), region)
+            self._scan = _Scan(missed, search, pose.sigma_max(), region, max_rounds is None)
             self._emit("relocation_started", "warning", missed=missed,
                        scan_rpm=rfid.relocation_rpm, timeout_s=rfid.relocation_timeout_s,
                        centre=[round(c, 3) for c in centre], sigma_m=round(pose.sigma_max(), 3),
@@ -726,8 +760,14 @@ class MissionMachine:
                        axis_deg=round(math.degrees(axis)),
                        sweep_s=round(search.time_to_sweep(), 1))
             while self._inputs().now - started < rfid.relocation_timeout_s:
+                if max_rounds is not None and search.rounds >= max_rounds:
+                    break
                 yield from self._tick(self._scan_command())
             self._record_scan(missed, None, started)
+            if max_rounds is not None:
+                self._emit("corridor_search_gave_up", "warning", tag=missed,
+                           rounds=search.rounds, detail="driving on to the corridor's end")
+                return None
             raise MissionFailed(f"lost: no tag read in a {rfid.relocation_timeout_s:g} s "
                                 f"relocation scan after missing the tag of {missed!r}")
         except _TagFound as found:
@@ -774,7 +814,8 @@ class MissionMachine:
                   "rounds": 0 if scan is None else scan.search.rounds}
         self.result.relocation_scans.append(record)
         if found is None:
-            self._emit("relocation_failed", "error", **record)
+            self._emit("relocation_failed", "error" if scan is None or
+                       scan.fatal else "warning", **record)
         return record
 
     # ------------------------------------------------------------------ driving

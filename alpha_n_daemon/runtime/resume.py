@@ -70,6 +70,12 @@ JOURNAL_SIGMA_HEADING_DEG = 5.0
 #: the largest start uncertainty the pose filter takes (`initial_position_sigma_m` <= 2)
 MAX_SIGMA_M = 2.0
 MAX_SIGMA_HEADING_DEG = 45.0
+#: a checkpoint taken while the robot moved: the estimate already lagged the wheels (the
+#: sensors' latency) and the robot coasts on when the power goes (about one motor time
+#: constant). A restart's start uncertainty covers this long of the motion the checkpoint
+#: recorded: 8.6 deg for a kill in a turn at 1.5 rad/s, where the old 2 deg floor let a
+#: mid-turn restart leave 3 deg off believed to 2 (a lost robot, crash test)
+MOTION_AFTER_CHECKPOINT_S = 0.1
 _FINAL = ("completed", "failed", "cancelled")
 
 
@@ -251,6 +257,26 @@ class Checkpoint:
     #: what the pose filter had learned of the odometry's systematic errors (see
     #: calibration_of); None: not recorded
     calibration: dict[str, Any] | None = None
+    #: the motion when it was written (from the estimates just before), and how old the
+    #: estimate was then (its time to the loop's): 0 in checkpoints without them
+    yaw_rate_rps: float = 0.0
+    speed_mps: float = 0.0
+    age_s: float = 0.0
+
+    def start(self) -> tuple[tuple[float, float, float], float, float]:
+        """The pose a restart starts from, its sigma (m) and heading sigma (degrees):
+        the estimate carried on to the moment it was written at the motion it recorded,
+        its uncertainty grown by MOTION_AFTER_CHECKPOINT_S of that motion, within the
+        MIN_/MAX_ bounds."""
+        turned = self.yaw_rate_rps * self.age_s
+        mid, run = self.theta + 0.5 * turned, self.speed_mps * self.age_s
+        pose = (self.x + run * math.cos(mid), self.y + run * math.sin(mid),
+                math.remainder(self.theta + turned, math.tau))
+        sigma = math.hypot(self.sigma_m, self.speed_mps * MOTION_AFTER_CHECKPOINT_S)
+        heading = math.hypot(self.sigma_heading_rad,
+                             self.yaw_rate_rps * MOTION_AFTER_CHECKPOINT_S)
+        return (pose, min(MAX_SIGMA_M, max(MIN_SIGMA_M, sigma)),
+                min(MAX_SIGMA_HEADING_DEG, max(MIN_SIGMA_HEADING_DEG, math.degrees(heading))))
 
     @classmethod
     def from_doc(cls, doc: dict[str, Any]) -> Checkpoint | None:
@@ -264,7 +290,13 @@ class Checkpoint:
         if not all(math.isfinite(v) for v in values[3:]):
             return None
         calibration = doc.get("calibration")
-        return cls(*values, calibration if isinstance(calibration, dict) else None)
+        motion = []
+        for key in ("yaw_rate_rps", "speed_mps", "age_s"):
+            value = doc.get(key, 0.0)
+            ok = isinstance(value, int | float) and not isinstance(value, bool) \
+                and math.isfinite(value)
+            motion.append(float(value) if ok else 0.0)
+        return cls(*values, calibration if isinstance(calibration, dict) else None, *motion)
 
 
 class SlotFile:
@@ -366,6 +398,8 @@ class Checkpointer:
         self._pose_file: SlotFile | None = None
         self._world_file: SlotFile | None = None
         self._last: tuple[float, float, float, float, str, str] | None = None
+        #: the last two distinct estimates seen (their difference: the motion)
+        self._seen: tuple[Pose | None, Pose | None] = (None, None)
         try:
             self._pose_file = SlotFile(state_dir / CHECKPOINT_FILE)
             if world is not None:
@@ -382,6 +416,9 @@ class Checkpointer:
                                calibration_of(self.localizer), now)
         if self._pose_file is None:
             return
+        if self._seen[1] is None or pose.t > self._seen[1].t:
+            self._seen = (self._seen[1], pose)
+        previous = self._seen[0]
         last = self._last
         if (last is not None and last[4] == mission_id and last[5] == phase
                 and now - last[3] < CHECKPOINT_EVERY_S
@@ -390,6 +427,13 @@ class Checkpointer:
             return
         self._last = (pose.x, pose.y, pose.theta, now, mission_id, phase)
         wall = time.time()
+        yaw_rate = speed = 0.0
+        if previous is not None and 0.0 < pose.t - previous.t <= CHECKPOINT_EVERY_S:
+            dt = pose.t - previous.t
+            yaw_rate = math.remainder(pose.theta - previous.theta, math.tau) / dt
+            speed = math.copysign(math.hypot(pose.x - previous.x, pose.y - previous.y) / dt,
+                                  math.cos(pose.theta) * (pose.x - previous.x)
+                                  + math.sin(pose.theta) * (pose.y - previous.y))
         sigma = pose.sigma_max()
         if pose.rival is not None:  # two hypotheses compete: it may be at either
             sigma = max(sigma, math.hypot(pose.rival[0] - pose.x, pose.rival[1] - pose.y))
@@ -398,12 +442,15 @@ class Checkpointer:
                 "run": self.run_id, "mission": mission_id, "phase": phase, "t": now,
                 "wall": wall, "x": pose.x, "y": pose.y, "theta": pose.theta,
                 "sigma_m": sigma, "sigma_heading_rad": pose.sigma_theta,
+                "yaw_rate_rps": yaw_rate, "speed_mps": speed, "age_s": max(0.0, now - pose.t),
                 "calibration": None if self.localizer is None
                 else calibration_of(self.localizer)})
             if self._world_file is not None:
                 world = self.world  # as of its last sync: syncing here would change the run
+                v, omega = world.ground_velocity()
                 self._world_file.write({"run": self.run_id, "t": world.t, "wall": wall,
-                                        "x": world.x, "y": world.y, "theta": world.theta})
+                                        "x": world.x, "y": world.y, "theta": world.theta,
+                                        "v_mps": v, "omega_rps": omega})
         except (OSError, ValueError) as exc:
             self._failed(exc)
 
@@ -477,20 +524,22 @@ def restore_calibration(localizer: Any, saved: dict[str, Any]) -> list[str]:
 
 def restore_world(world: Any, state_dir: Path) -> tuple[float, float, float] | None:
     """In simulation, after a crash: the simulated robot stands where the killed daemon's
-    world last had it (x, y, heading; the rest of the world starts afresh: its clock, the
-    obstacles' schedule, the random streams). Returns the pose restored (None: no saved
-    world)."""
+    world last had it, rolled on by the coast of the motion it had then (x, y, heading;
+    the rest of the world starts afresh: its clock, the obstacles' schedule, the random
+    streams). Returns the pose restored (None: no saved world)."""
     doc = SlotFile.read(state_dir / SIM_WORLD_FILE)
     if doc is None:
         return None
     try:
         x, y, theta = float(doc["x"]), float(doc["y"]), float(doc["theta"])
+        v, omega = float(doc.get("v_mps", 0.0)), float(doc.get("omega_rps", 0.0))
     except (KeyError, TypeError, ValueError):
         return None
-    if not all(math.isfinite(v) for v in (x, y, theta)):
+    if not all(math.isfinite(value) for value in (x, y, theta, v, omega)):
         return None
     world.x, world.y, world.theta = x, y, theta
-    return x, y, theta
+    world.coast(v, omega)
+    return world.x, world.y, world.theta
 
 
 # ---------------------------------------------------------------------- the plans
@@ -532,10 +581,7 @@ def plan_resume(mission_id: str, progress: Progress, policy: str, wait_s: float,
         progress.verified_wall is None or checkpoint.wall >= progress.verified_wall)
     if use_checkpoint:
         assert checkpoint is not None
-        pose = (checkpoint.x, checkpoint.y, checkpoint.theta)
-        sigma = min(MAX_SIGMA_M, max(MIN_SIGMA_M, checkpoint.sigma_m))
-        sigma_heading = min(MAX_SIGMA_HEADING_DEG, max(
-            MIN_SIGMA_HEADING_DEG, math.degrees(checkpoint.sigma_heading_rad)))
+        pose, sigma, sigma_heading = checkpoint.start()
         pose_from = "checkpoint"
     elif progress.last_pose is not None:
         pose, pose_from = progress.last_pose, "journal"
@@ -626,12 +672,8 @@ def start_estimate(start: StartQueue | None, floor_map: FloorMap, search_sigmas:
     if plan is None:
         if checkpoint is None:
             return None
-        return Estimate(checkpoint.x, checkpoint.y, checkpoint.theta,
-                        min(MAX_SIGMA_M, max(MIN_SIGMA_M, checkpoint.sigma_m)),
-                        min(MAX_SIGMA_HEADING_DEG, max(MIN_SIGMA_HEADING_DEG,
-                                                       math.degrees(
-                                                           checkpoint.sigma_heading_rad))),
-                        "checkpoint", calibration)
+        pose, sigma, sigma_heading = checkpoint.start()
+        return Estimate(*pose, sigma, sigma_heading, "checkpoint", calibration)
     if plan.pose_from == "checkpoint" and plan.pose is not None:
         assert plan.sigma_m is not None and plan.sigma_heading_deg is not None
         return Estimate(*plan.pose, plan.sigma_m, plan.sigma_heading_deg, "checkpoint",

@@ -164,6 +164,23 @@ class SimWorld:
         world.theta = theta
         return world
 
+    def ground_velocity(self) -> tuple[float, float]:
+        """(forward m/s, yaw rad/s) the wheels turn at now, as of the last sync, slip left
+        out."""
+        ground_l = self.left.rpm / 60.0 * self._metres_per_rev[0]
+        ground_r = self.right.rpm / 60.0 * self._metres_per_rev[1]
+        return 0.5 * (ground_l + ground_r), (ground_r - ground_l) / self._track_m
+
+    def coast(self, v: float, omega: float) -> None:
+        """Where the robot rolls on from (v, omega) with the motors unpowered: each wheel's
+        speed decays with the motor's time constant, so it covers v*tau and turns omega*tau
+        (a power cut; the daemon's restart finds it there)."""
+        tau = self.motor_tau_s
+        mid = self.theta + 0.5 * omega * tau
+        self.x += v * tau * math.cos(mid)
+        self.y += v * tau * math.sin(mid)
+        self.theta = math.remainder(self.theta + omega * tau, math.tau)
+
     # ------------------------------------------------------------------ integration
 
     def sync(self) -> None:
