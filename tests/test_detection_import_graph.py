@@ -38,6 +38,7 @@ TRAINING_NAMES = (
     "datasets",
     "train",
     "evaluate",
+    "evaluate_fused",
     "plots",
 )
 #: Where they are, and where they were before the split (nothing may come back there).

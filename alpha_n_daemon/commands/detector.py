@@ -43,9 +43,9 @@ import numpy as np
 from alpha_n_daemon import exit_codes
 from alpha_n_daemon.commands import CommandError, load_config_or_exit
 from alpha_n_daemon.config import RobotConfig
-from alpha_n_daemon.detection.camera_model import CameraConfig
 from alpha_n_daemon.detection.config import DetectorConfig
 from alpha_n_daemon.detection.threads import set_torch_threads
+from alpha_n_daemon.perception.camera_section import FREE_SPACE_MODES, CameraSection
 
 if TYPE_CHECKING:
     from alpha_n_daemon.detection.training.datasets import UnknownPolicy
@@ -120,13 +120,13 @@ class _Settings:
     """The config sections these tools use (a full daemon config also needs a map)."""
 
     detector: DetectorConfig
-    camera: CameraConfig
+    camera: CameraSection
     robot: RobotConfig
 
 
 def _load_cfg(path: str | None) -> _Settings:
     if path is None:
-        return _Settings(DetectorConfig(), CameraConfig(), RobotConfig())
+        return _Settings(DetectorConfig(), CameraSection(), RobotConfig())
     cfg = load_config_or_exit(path)
     return _Settings(cfg.detector, cfg.camera, cfg.robot)
 
@@ -397,6 +397,11 @@ def _register_evaluate(dsub: argparse._SubParsersAction) -> None:
     g.add_argument("--style-seed", type=int, default=None, metavar="S",
                    help="seed of the style families' scenes (default: --seed, so the "
                         "generator's families show the in-domain set's layouts)")
+    p.add_argument("--free-space", choices=FREE_SPACE_MODES, default=None, metavar="MODE",
+                   help="also the robot's own verdict: the detector fused with the "
+                        "free-space check, as [camera] free_space = MODE fuses them "
+                        f"({', '.join(FREE_SPACE_MODES)}; default: the config's); off: the "
+                        "detector alone")
     _add_path(p)
     p.set_defaults(handler=run_evaluate)
 
@@ -464,6 +469,11 @@ def run_evaluate(args: argparse.Namespace) -> int:
         format_family_table,
         format_report,
     )
+    from alpha_n_daemon.detection.training.evaluate_fused import (
+        FreeSpaceVerdicts,
+        format_fused,
+        fused_summaries,
+    )
     from alpha_n_daemon.detection.training.train import predict_records, prepare_samples
 
     path = _path_geometry(args, cfg)
@@ -491,20 +501,31 @@ def run_evaluate(args: argparse.Namespace) -> int:
     style_seed = args.seed if args.style_seed is None else args.style_seed
     unknown = _unknown_policy(args)
     camera = _camera(cfg)
+    fusion = cfg.camera.free_space if args.free_space is None else args.free_space
+    fused: list[tuple[str, Any]] = []  # (set, its detector / free-space / fused summaries)
 
-    def evaluate(data: Any, count: int, desc: str) -> tuple[EvaluationReport, float]:
+    def evaluate(data: Any, count: int, desc: str, name: str
+                 ) -> tuple[EvaluationReport, float]:
+        verdicts = None
+        if fusion != "off":  # the free-space verdict of each image, as it goes by
+            data = verdicts = FreeSpaceVerdicts(data, camera, path,
+                                                cfg.camera.free_space_wall_margin_m)
         samples = prepare_samples(data, dcfg, unknown=unknown, progress=not args.json,
                                   desc=desc, total=count)
         t0 = time.monotonic()
         records = predict_records(model, samples, min(CURVE_SCORE_FLOOR, threshold))
         per_image = (time.monotonic() - t0) / max(1, len(records))
+        if verdicts is not None and any(r.path_blocked is not None for r in records):
+            fused.append((name, fused_summaries(records, verdicts.verdicts, camera, path,
+                                                threshold, fusion)))
         return evaluate_records(records, dcfg.classes, camera, path, threshold), per_image
 
-    report, seconds = evaluate(source, total, "loading")
+    in_domain_name = "in-domain" + (f" ({'+'.join(in_domain)})" if real is None else "")
+    report, seconds = evaluate(source, total, "loading", in_domain_name)
     results = []
     for family in families:
         data = _family_set(family, style_n, style_seed, cfg, path, dcfg.classes)
-        rep, sec = evaluate(data, style_n, f"rendering {family}")
+        rep, sec = evaluate(data, style_n, f"rendering {family}", family)
         results.append(FamilyResult(family, style_seed, None if seen is None else family in seen,
                                     rep, sec))
     plots = {}
@@ -523,17 +544,24 @@ def run_evaluate(args: argparse.Namespace) -> int:
         d["in_domain_styles"] = list(in_domain) if real is None else None
         d["trained_styles"] = None if seen is None else list(seen)
         d["style_families"] = {r.style: r.as_dict() for r in results}
+        d["robot_verdict"] = {"fusion": fusion, "sets": {
+            name: {s.source: s.as_dict() for s in summaries} for name, summaries in fused}}
         print(json.dumps(_finite(d)))
         return 0
     print(format_report(report))
     print(f"\n{seconds * 1000:.1f} ms per image (inference)")
     if results:
-        name = "in-domain" + (f" ({'+'.join(in_domain)})" if real is None else "")
-        own = FamilyResult(name, args.seed, True if real is None else None, report, seconds)
+        own = FamilyResult(in_domain_name, args.seed, True if real is None else None, report,
+                           seconds)
         trained = "unknown" if seen is None else ", ".join(seen)
         print(f"\nstyle families, each its own held-out set ({style_n} images, seed "
               f"{style_seed}; trained on: {trained}):")
         print(format_family_table([own, *results]))
+    if fused:
+        print(f"\npath blocked as the robot decides: the detector and the free-space check "
+              f"fused ([camera] free_space = {fusion}; the check cold, short of the scene's "
+              f"walls):")
+        print(format_fused(fused))
     for name, p in plots.items():
         print(f"{name}: {p}")
     return 0
