@@ -38,7 +38,7 @@ def test_cli_family_names_match_the_modules() -> None:
 
 def test_evaluate_styles_with_the_shipped_model(capsys: pytest.CaptureFixture[str]) -> None:
     # no --config: the default [detector] section, i.e. the shipped model (trained on the
-    # textured look only)
+    # generator's four looks, never on the independent drawer's `plain`)
     code, out, err = run_cli(capsys, "evaluate", "--synthetic", "3", "--seed", "1000",
                              "--styles", "flat,low_light,degraded,plain", "--style-images",
                              "3", "--json", "--threads", "1")
@@ -48,7 +48,8 @@ def test_evaluate_styles_with_the_shipped_model(capsys: pytest.CaptureFixture[st
                 "path_blocked", "path_geometry", "plots", "seconds_per_image"):
         assert key in d  # the in-domain report as before
     assert d["n_images"] == 3
-    assert d["in_domain_styles"] == ["textured"] and d["trained_styles"] == ["textured"]
+    four = ["textured", "flat", "low_light", "degraded"]
+    assert d["in_domain_styles"] == four and d["trained_styles"] == four
     fams = d["style_families"]
     assert list(fams) == ["flat", "low_light", "degraded", "plain"]
     in_domain_blocked = d["path_blocked"]["tp"] + d["path_blocked"]["pos_cases_missed"]
@@ -56,7 +57,7 @@ def test_evaluate_styles_with_the_shipped_model(capsys: pytest.CaptureFixture[st
     plain_frames = [plain.frame(i) for i in range(3)]
     for name, r in fams.items():
         assert r["style"] == name and r["seed"] == 1000 and r["n_images"] == 3
-        assert r["seen_in_training"] is False
+        assert r["seen_in_training"] is (name != "plain")
         pb = r["path_blocked"]
         assert pb["n_cases"] == 3 and pb["tp"] + pb["pos_cases_missed"] == r["n_blocked"]
         assert r["path_accuracy"] == pytest.approx(pb["accuracy"])
@@ -73,10 +74,11 @@ def test_evaluate_styles_with_the_shipped_model(capsys: pytest.CaptureFixture[st
                              "--styles", "plain", "--threads", "1")
     assert code == 0, err
     assert "mAP@0.5" in out and "Empiric ROC Area" in out
-    assert "trained on: textured" in out
+    assert "trained on: textured, flat, low_light, degraded" in out
     rows = {line.split()[0]: line.split() for line in out.splitlines()
             if line.startswith(("  in-domain", "  plain"))}
-    assert rows["in-domain"][1:3] == ["(textured)", "yes"] and rows["plain"][1:3] == ["no", "2"]
+    assert rows["in-domain"][1:3] == ["(textured+flat+low_light+degraded)", "yes"]
+    assert rows["plain"][1:3] == ["no", "2"]
 
 
 def test_train_styles_leave_one_out(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:

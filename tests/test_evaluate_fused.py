@@ -93,7 +93,8 @@ def test_evaluate_reports_the_robots_verdict_beside_the_detectors(
     d = json.loads(out)
     robot = d["robot_verdict"]
     assert robot["fusion"] == "either"  # the default [camera] free_space
-    assert list(robot["sets"]) == ["in-domain (textured)", "plain"]
+    # (the in-domain set: the looks the shipped model was trained on)
+    assert list(robot["sets"]) == ["in-domain (textured+flat+low_light+degraded)", "plain"]
     for name, sources in robot["sets"].items():
         assert list(sources) == ["detector", "free space", "either"]
         det = sources["detector"]
