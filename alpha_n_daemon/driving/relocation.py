@@ -45,6 +45,9 @@ ALIGN_IF_OFF_RAD = math.radians(30.0)
 MIN_LANE_M = 0.05
 #: the lanes stay at least this long (a tag at the node needs some travel to be read)
 MIN_HALF_LENGTH_M = 0.2
+#: ... and grow no longer than this (where walls leave every lane too short, the rounds
+#: come quickly: unbounded, the growth ran the lanes' ends out to overflow)
+MAX_HALF_LENGTH_M = 100.0
 
 
 def lane_offsets(half_width_m: float, spacing_m: float) -> list[float]:
@@ -148,7 +151,7 @@ class ShuttleSearch:
             self._lane += 1
             if self._lane >= len(self._lanes):
                 self.rounds += 1
-                self.half_length_m *= GROWTH
+                self.half_length_m = min(self.half_length_m * GROWTH, MAX_HALF_LENGTH_M)
                 self._plan_lanes()  # lane 0 again, forward, from the end we are at
             self._ends = self._lane_ends(self._lanes[self._lane][0])
             if self._ends[1] - self._ends[0] >= MIN_LANE_M:
