@@ -87,13 +87,15 @@ def test_train_styles_leave_one_out(capsys: pytest.CaptureFixture[str], tmp_path
     model = tmp_path / "m.pt"
     code, out, err = run_cli(
         capsys, "train", "--config", str(cfg_file), "--synthetic", "4", "--val", "2",
-        "--train-styles", "flat,low_light", "--epochs", "1", "--steps-per-epoch", "2",
+        "--train-styles", "flat,low_light", "--camera-jitter", "--epochs", "1",
+        "--steps-per-epoch", "2",
         "--batch-size", "2", "--out", str(tmp_path / "run"), "--model-out", str(model),
         "--quiet", "--threads", "1")
     assert code == 0, err
     assert "stopped (max epochs) after 1 epochs" in out
     data = load_checkpoint(model)[2]["data"]
     assert data["styles"] == ["flat", "low_light"] and data["seen_styles"] == ["flat", "low_light"]
+    assert data["camera_jitter"] == {"height_m": [0.10, 0.35], "pitch_deg": [0.0, 15.0]}
     # the held-out family is reported as unseen, the trained ones as seen, and the
     # in-domain set is drawn from the trained families
     code, out, err = run_cli(capsys, "evaluate", "--weights", str(model), "--synthetic", "2",

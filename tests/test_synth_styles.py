@@ -170,3 +170,27 @@ def test_style_names_and_cycling() -> None:
     np.testing.assert_array_equal(ds[0].image, SyntheticDataset(4, 3)[0].image)
     with pytest.raises(ValueError, match="gamma"):
         SceneStyle(gamma=0.0)
+
+
+def test_camera_jitter_draws_each_scenes_mounting_within_its_ranges() -> None:
+    from alpha_n_daemon.detection.training.synth import CameraJitter
+
+    plain = SyntheticDataset(6, 3)
+    jittered = SyntheticDataset(6, 3, camera_jitter=CameraJitter())
+    again = SyntheticDataset(6, 3, camera_jitter=CameraJitter())
+    heights, pitches = set(), set()
+    for i in range(6):
+        assert plain.camera_of(i) is plain.camera  # no jitter: the dataset's camera
+        cam = jittered.camera_of(i)
+        c = cam.config
+        assert 0.10 <= c.height_m <= 0.35 and 0.0 <= c.pitch_deg <= 15.0
+        assert (cam.width, cam.height) == (plain.camera.width, plain.camera.height)
+        assert again.camera_of(i).config == c  # a function of (seed, i)
+        heights.add(round(c.height_m, 4))
+        pitches.add(round(c.pitch_deg, 4))
+    assert len(heights) == len(pitches) == 6
+    # rendered with that camera: the horizon moves with the pitch, the boxes with it
+    a, b = plain.frame(0), jittered.frame(0)
+    assert a.image.shape == b.image.shape and not np.array_equal(a.image, b.image)
+    s = jittered[0]
+    assert s.boxes.shape[1] == 4 and (s.boxes[:, 2] <= plain.camera.width + 1e-6).all()

@@ -150,11 +150,16 @@ def _camera(cfg: _Settings) -> Any:
 
 
 def _synthetic(n: int, seed: int, cfg: _Settings, path: Any, classes: Sequence[str],
-               styles: Sequence[str] = (DEFAULT_STYLE,)) -> Any:
+               styles: Sequence[str] = (DEFAULT_STYLE,), camera_jitter: bool = False) -> Any:
     """Synthetic scenes of `classes` (the model's), rendered with the configured camera and
     path rectangle, so their `path_blocked` flags mean what the evaluated decision tests;
-    `styles`: the generator's style families, cycled over the samples."""
-    from alpha_n_daemon.detection.training.synth import RENDERABLE_CLASSES, SyntheticDataset
+    `styles`: the generator's style families, cycled over the samples; `camera_jitter`:
+    each scene's camera height and pitch drawn at random (training)."""
+    from alpha_n_daemon.detection.training.synth import (
+        RENDERABLE_CLASSES,
+        CameraJitter,
+        SyntheticDataset,
+    )
     from alpha_n_daemon.detection.training.synth_styles import style_families
 
     bad = [c for c in classes if c not in RENDERABLE_CLASSES]
@@ -168,6 +173,7 @@ def _synthetic(n: int, seed: int, cfg: _Settings, path: Any, classes: Sequence[s
         n, seed, classes, (cam.width, cam.height), cam,
         path_half_width_m=path.half_width_m, path_length_m=path.length_m,
         style=style_families(styles),
+        camera_jitter=CameraJitter() if camera_jitter else None,
     )
 
 
@@ -266,6 +272,10 @@ def _register_train(dsub: argparse._SubParsersAction) -> None:
                    help="style families of the synthetic training and validation scenes, "
                         f"comma-separated from {', '.join(GENERATOR_STYLES)} (default "
                         f"{DEFAULT_STYLE}); leave one out to evaluate it as unseen")
+    p.add_argument("--camera-jitter", action="store_true",
+                   help="draw each synthetic training and validation scene's camera height "
+                        "(0.10-0.35 m) and pitch (0-15 degrees) at random instead of the "
+                        "configured mounting")
     p.add_argument("--max-minutes", type=float, default=None,
                    help="stop cleanly after this much wall time")
     p.add_argument("--threads", type=int, default=None,
@@ -302,6 +312,8 @@ def run_train(args: argparse.Namespace) -> int:
     unknown = _unknown_policy(args)
     if real is not None and args.train_styles is not None:
         raise CommandError("--train-styles applies to synthetic scenes, not --voc/--coco")
+    if real is not None and args.camera_jitter:
+        raise CommandError("--camera-jitter applies to synthetic scenes, not --voc/--coco")
     if real is None:
         n = args.synthetic if args.synthetic is not None else args.default_n
         if n < 1 or args.val < 1:
@@ -310,14 +322,18 @@ def run_train(args: argparse.Namespace) -> int:
                                  "--train-styles")
         # Validation draws on the same families: a held-out family stays unseen until
         # `evaluate --styles` measures it.
-        train_ds = _synthetic(n, args.seed, cfg, path, dcfg.classes, styles)
-        val_ds = _synthetic(args.val, args.seed + 1, cfg, path, dcfg.classes, styles)
+        jitter = args.camera_jitter
+        train_ds = _synthetic(n, args.seed, cfg, path, dcfg.classes, styles, jitter)
+        val_ds = _synthetic(args.val, args.seed + 1, cfg, path, dcfg.classes, styles, jitter)
         train_set = prepare_samples(train_ds, dcfg, progress=progress, desc="rendering train",
                                     total=len(train_ds))
         val_set = prepare_samples(val_ds, dcfg, progress=progress, desc="rendering val",
                                   total=len(val_ds))
         data = {"source": "synthetic", "n_train": n, "seed": args.seed,
-                "n_val": args.val, "val_seed": args.seed + 1, "styles": list(styles)}
+                "n_val": args.val, "val_seed": args.seed + 1, "styles": list(styles),
+                "camera_jitter": None if train_ds.camera_jitter is None
+                else {"height_m": list(train_ds.camera_jitter.height_m),
+                      "pitch_deg": list(train_ds.camera_jitter.pitch_deg)}}
     else:
         if not 0 < args.val_fraction < 1:
             raise CommandError("--val-fraction must be between 0 and 1")

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TypedDict
 
@@ -87,6 +88,15 @@ class _SceneOptions(TypedDict):
     path_length_m: float
 
 
+@dataclass(frozen=True)
+class CameraJitter:
+    """Ranges a training scene's camera mounting is drawn from (uniformly), so the model
+    does not learn one height and tilt: a robot's camera is rarely mounted as designed."""
+
+    height_m: tuple[float, float] = (0.10, 0.35)
+    pitch_deg: tuple[float, float] = (0.0, 15.0)
+
+
 class SyntheticDataset:
     """`n` random scenes, rendered on demand. Sample i is a pure function of (seed, i) and
     the constructor arguments, so workers can share the work in any order.
@@ -111,6 +121,7 @@ class SyntheticDataset:
         path_half_width_m: float = 0.25,
         path_length_m: float = 3.0,
         style: StyleFamily | Sequence[StyleFamily] = DEFAULT_STYLE,
+        camera_jitter: CameraJitter | None = None,
         **render_kwargs: Any,
     ) -> None:
         if n < 0:
@@ -122,6 +133,7 @@ class SyntheticDataset:
         base = camera if camera is not None else CameraModel.default()
         w, h = image_size
         self.camera = base if (base.width, base.height) == (w, h) else base.with_image_size(w, h)
+        self.camera_jitter = camera_jitter
         self.scene_kwargs = _SceneOptions(
             p_empty=p_empty, p_in_path=p_in_path, max_obstacles=max_obstacles,
             path_half_width_m=path_half_width_m, path_length_m=path_length_m,
@@ -137,17 +149,30 @@ class SyntheticDataset:
         """The style family of sample i."""
         return self.styles[i % len(self.styles)]
 
+    def camera_of(self, i: int) -> CameraModel:
+        """The camera of sample i: the dataset's, or with `camera_jitter` its height and
+        pitch drawn for that sample (a stream of its own: the layout's and the sensor
+        noise's draws are those of the same seed without jitter)."""
+        if self.camera_jitter is None:
+            return self.camera
+        rng = self._rng(i, 2)
+        (h_lo, h_hi), (p_lo, p_hi) = self.camera_jitter.height_m, self.camera_jitter.pitch_deg
+        config = self.camera.config.model_copy(update={
+            "height_m": float(rng.uniform(h_lo, h_hi)),
+            "pitch_deg": float(rng.uniform(p_lo, p_hi))})
+        return CameraModel(config)
+
     def scene(self, i: int) -> tuple[Pose2D, list[Wall], list[Obstacle], SceneStyle]:
         """The scene of sample i."""
         self._check_index(i)
-        return random_scene(self._rng(i, 0), self.classes, camera=self.camera,
+        return random_scene(self._rng(i, 0), self.classes, camera=self.camera_of(i),
                             style=self.style_of(i), **self.scene_kwargs)
 
     def frame(self, i: int) -> RenderedFrame:
         """Sample i with its full ground truth (distances, visibility, path flags)."""
         pose, walls, obstacles, style = self.scene(i)
         return render_view(
-            self.camera, pose, walls, obstacles, style, self._rng(i, 1),
+            self.camera_of(i), pose, walls, obstacles, style, self._rng(i, 1),
             annotate=self.classes, **self.render_kwargs,
         )
 
