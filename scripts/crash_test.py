@@ -22,8 +22,13 @@ queued again from the config); the last run's `alpha-n report --json` is its `--
 file to the byte; and the simulated robot stands at the last mission's source.
 
     .venv/bin/python scripts/crash_test.py [--runs 50] [--seed 0] [--kills 1]
-        [--policy resume|return_to_source|abandon] [--lose-checkpoint] [--workers 1]
-        [--json OUT] [--keep DIR]
+        [--policy resume|return_to_source|abandon] [--lose-checkpoint] [--exact]
+        [--workers 1] [--json OUT] [--keep DIR]
+
+`--exact`: the daemon kills itself as its virtual clock passes the moment drawn
+(EXACT_KILLER), so a kill lands on the same simulated instant on any machine; without it
+the kill comes from outside, a little after the checkpoint shows the moment (how much
+later depends on the machine), and may land in the middle of a journal commit.
 
 `--lose-checkpoint`: the pose checkpoint is removed after each kill (as a power cut may
 lose its last page): the restart knows only what the journal says (the last verified node,
