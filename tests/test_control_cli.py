@@ -16,7 +16,6 @@ import signal
 import stat
 import subprocess
 import sys
-import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -27,6 +26,7 @@ from alpha_n_daemon import exit_codes
 from alpha_n_daemon.api import client as client_module
 from alpha_n_daemon.api.paths import ROBOT_SOCKET, client_socket_path, default_control_socket
 from alpha_n_daemon.cli import build_parser, main
+from tests.cli_helpers import cli, cpu_over
 from tests.control_harness import (
     LONG,
     DaemonThread,
@@ -39,15 +39,6 @@ from tests.control_harness import (
 from tests.sim.harness import config
 
 REPO = Path(__file__).resolve().parents[1]
-
-
-def cli(capsys: pytest.CaptureFixture[str], *args: str) -> tuple[int, str, str]:
-    try:
-        code = main(list(args))
-    except SystemExit as exc:
-        code = exc.code if isinstance(exc.code, int) else 1
-    out, err = capsys.readouterr()
-    return code, out, err
 
 
 @pytest.fixture
@@ -262,11 +253,6 @@ def test_control_keys_that_are_wrong(tmp_path, capsys, runtime, named):
 # ----------------------------------------------------------------------- alpha-n run
 
 
-def _cpu_seconds(pid: int) -> float:
-    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
-
-
 def _run_config(folder: Path, socket_path: Path) -> Path:
     path = folder / "c.toml"
     path.write_text("\n".join([
@@ -297,10 +283,7 @@ def test_run_with_the_api_stays_up_at_real_time_pace_and_removes_its_socket(tmp_
         assert doc["state"] == "idle"
         assert [(m["origin"], m["status"]) for m in doc["finished"]] == [
             ("config", "completed")]
-        time.sleep(0.3)
-        cpu0, wall0 = _cpu_seconds(proc.pid), time.monotonic()
-        time.sleep(1.5)
-        cpu, wall = _cpu_seconds(proc.pid) - cpu0, time.monotonic() - wall0
+        cpu, wall = cpu_over(proc.pid, 0.3, 1.5)
         proc.send_signal(signal.SIGTERM)
         rest, _ = proc.communicate(timeout=30)
     finally:

@@ -31,7 +31,6 @@ import structlog
 
 import alpha_n_daemon.runtime.journal as journal_module
 from alpha_n_daemon import exit_codes
-from alpha_n_daemon.cli import main
 from alpha_n_daemon.config import MissionConfig, load_config
 from alpha_n_daemon.journal_report import (
     FOLDED_FIELDS,
@@ -50,21 +49,13 @@ from alpha_n_daemon.runtime.journal import (
 from alpha_n_daemon.runtime.resume import CHECKPOINT_FILE, SIM_WORLD_FILE
 from alpha_n_daemon.runtime.supervisor import Daemon
 from alpha_n_daemon.runtime.virtual_time import VirtualTimeLoop
+from tests.cli_helpers import cli
 from tests.sim.harness import RELIABLE_SIM, config
 
 REPO = Path(__file__).resolve().parents[1]
 #: a short delivery (a 5 s wait): the in-process daemons
 SHORT = {"missions": [{"source": "A", "destination": "F", "wait_s": 5.0}]}
 MISSION = MissionConfig(source="A", destination="F")
-
-
-def cli(capsys: pytest.CaptureFixture[str], *args: str) -> tuple[int, str, str]:
-    try:
-        code = main(list(args))
-    except SystemExit as exc:
-        code = exc.code if isinstance(exc.code, int) else 1
-    out, err = capsys.readouterr()
-    return code, out, err
 
 
 def one_line_error(err: str, *named: str) -> None:

@@ -475,15 +475,22 @@ def test_resume_on_the_way_finds_the_nearest_tag_then_delivers_once() -> None:
     assert (robot.x, robot.y) == pytest.approx((0.0, 0.0), abs=0.05)
 
 
-def test_resumed_with_the_heading_unknown_it_searches_for_a_missed_corridor_tag() -> None:
-    # killed in a turn: the restart's scan finds A, but one tag gives no heading; the
-    # first corridor tag passed unread is searched for (its read and A's fix the heading)
+def resumed_on_a(sigma_heading_deg: float, readable: Any) -> tuple[MissionMachine, Robot]:
+    """A mission carried on from A towards B (corridor tags every 2 m, no return), on an
+    ideal robot whose estimate's heading is `sigma_heading_deg` uncertain, run to its end."""
     machine, robot = resumed_machine(plan("going", leg=("A", "B"), last="A"), x=0.0,
                                      map={"tag_spacing_m": 2.0},
                                      mission={"return_to_source": False})
-    robot.cov = (1e-4, 0.0, 1e-4, 0.0, 0.0, math.radians(5.0) ** 2)
-    robot.readable = lambda tag, m: tag != "c0-1" or m.phase == "relocating"
+    robot.cov = (1e-4, 0.0, 1e-4, 0.0, 0.0, math.radians(sigma_heading_deg) ** 2)
+    robot.readable = readable
     robot.run(machine)
+    return machine, robot
+
+
+def test_resumed_with_the_heading_unknown_it_searches_for_a_missed_corridor_tag() -> None:
+    # killed in a turn: the restart's scan finds A, but one tag gives no heading; the
+    # first corridor tag passed unread is searched for (its read and A's fix the heading)
+    machine, robot = resumed_on_a(5.0, lambda tag, m: tag != "c0-1" or m.phase == "relocating")
     r = machine.result
     assert r.status == "completed", r.failure
     assert r.corridor_tags_missed == ["c0-1"]
@@ -492,24 +499,14 @@ def test_resumed_with_the_heading_unknown_it_searches_for_a_missed_corridor_tag(
     (miss,) = fields(robot, "corridor_tag_missed")
     assert miss["searching"] and miss["detail"].startswith("searching for it")
     # known to 2.5 deg: driven past, as in any mission
-    machine, robot = resumed_machine(plan("going", leg=("A", "B"), last="A"), x=0.0,
-                                     map={"tag_spacing_m": 2.0},
-                                     mission={"return_to_source": False})
-    robot.cov = (1e-4, 0.0, 1e-4, 0.0, 0.0, math.radians(2.5) ** 2)
-    robot.readable = lambda tag, m: tag != "c0-1"
-    robot.run(machine)
+    machine, robot = resumed_on_a(2.5, lambda tag, m: tag != "c0-1")
     assert machine.result.status == "completed"
     assert [s["missed"] for s in machine.result.relocation_scans] == ["A"]
 
 
 def test_a_corridor_tag_searched_for_and_not_found_is_driven_past() -> None:
     # a corridor tag is never required (it may be gone): one sweep, then on
-    machine, robot = resumed_machine(plan("going", leg=("A", "B"), last="A"), x=0.0,
-                                     map={"tag_spacing_m": 2.0},
-                                     mission={"return_to_source": False})
-    robot.cov = (1e-4, 0.0, 1e-4, 0.0, 0.0, math.radians(5.0) ** 2)
-    robot.readable = lambda tag, m: tag != "c0-1"
-    robot.run(machine)
+    machine, robot = resumed_on_a(5.0, lambda tag, m: tag != "c0-1")
     r = machine.result
     assert r.status == "completed", r.failure
     assert r.relocation_scans[1]["missed"] == "c0-1" and r.relocation_scans[1]["found"] is None

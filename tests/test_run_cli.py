@@ -10,6 +10,8 @@ import sys
 import time
 from pathlib import Path
 
+from tests.cli_helpers import cpu_over
+
 REPO = Path(__file__).resolve().parents[1]
 
 
@@ -74,12 +76,6 @@ def test_sigterm_in_real_time_stops_motors_and_exits_0(tmp_path):
     assert events.index("motors_stopped") < events.index("daemon_stopping")
 
 
-def _cpu_seconds(pid: int) -> float:
-    """utime + stime of a process, from /proc (Linux)."""
-    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
-
-
 def test_an_idle_simulated_daemon_is_idle_and_exits_0_on_sigterm(tmp_path):
     # exit_when_done = false: after its missions the daemon stays up. In virtual time the
     # clock used to race ahead through the idle speed loop and pollers: 100 % of a core.
@@ -93,10 +89,7 @@ def test_an_idle_simulated_daemon_is_idle_and_exits_0_on_sigterm(tmp_path):
         for raw in proc.stdout:
             if json.loads(raw)["event"] == "missions_done":
                 break
-        time.sleep(0.5)
-        cpu0, wall0 = _cpu_seconds(proc.pid), time.monotonic()
-        time.sleep(2.0)
-        cpu, wall = _cpu_seconds(proc.pid) - cpu0, time.monotonic() - wall0
+        cpu, wall = cpu_over(proc.pid, 0.5, 2.0)
         proc.send_signal(signal.SIGTERM)
         rest, _ = proc.communicate(timeout=30)
     finally:

@@ -646,7 +646,7 @@ class MissionMachine:
                        sigma_m=round(pose.sigma_max(), 3),
                        sigma_heading_deg=round(math.degrees(pose.sigma_theta), 2),
                        searching=lost_heading, detail=detail)
-            if detail != "driving on":
+            if lost_heading:
                 raise TagMissed(tag)
 
     def _watch_corridor_tags(self) -> None:

@@ -488,6 +488,14 @@ def binary_summary(truth: ArrayLike, scores: ArrayLike,
     return BinarySummary(len(y), tp + tn, tp, tn, fp, fn, roc_auc(y, s), score_threshold)
 
 
+def record_camera(rec: ImageRecord, camera: CameraModel) -> CameraModel:
+    """`camera` at the resolution of the record's image (its boxes are in those pixels)."""
+    h, w = rec.image_size
+    if (w, h) != (0, 0) and (w, h) != (camera.width, camera.height):
+        return camera.with_image_size(w, h)
+    return camera
+
+
 def path_scores(records: Sequence[ImageRecord], camera: CameraModel,
                 path: PathGeometry) -> tuple[np.ndarray, np.ndarray]:
     """(ground-truth blocked flags, ROC scores) of the records that have a path flag.
@@ -497,11 +505,8 @@ def path_scores(records: Sequence[ImageRecord], camera: CameraModel,
     for rec in records:
         if rec.path_blocked is None:
             continue
-        cam = camera
-        h, w = rec.image_size
-        if (w, h) != (0, 0) and (w, h) != (camera.width, camera.height):
-            cam = camera.with_image_size(w, h)
-        d = path_blocked_decision(rec.det_boxes, rec.det_scores, cam, path, 1.0)
+        d = path_blocked_decision(rec.det_boxes, rec.det_scores, record_camera(rec, camera),
+                                  path, 1.0)
         truth.append(rec.path_blocked)
         scores.append(d.score)
     return np.array(truth, bool), np.array(scores, np.float64)

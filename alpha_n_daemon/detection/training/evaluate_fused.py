@@ -28,7 +28,9 @@ from alpha_n_daemon.detection.training.evaluate import (
     ImageRecord,
     PathGeometry,
     path_blocked_decision,
+    record_camera,
 )
+from alpha_n_daemon.detection.training.synth import SyntheticDataset
 from alpha_n_daemon.messages import Pose
 from alpha_n_daemon.perception.known_walls import KnownWalls
 from alpha_n_daemon.perception.path_assessment import Verdict, fuse_verdicts
@@ -39,13 +41,9 @@ def scene_walls(data: Any, index: int) -> tuple[KnownWalls, Pose] | None:
     """The walls of generator scene `index` and the robot's pose in it (None: a dataset
     that does not say, e.g. real images or the independent drawer, whose end wall stands
     beyond the path)."""
-    scene = getattr(data, "scene", None)
-    if scene is None:
+    if not isinstance(data, SyntheticDataset):
         return None
-    parts = scene(index)
-    if not isinstance(parts, tuple) or len(parts) != 4:
-        return None
-    pose, walls, _, _ = parts
+    pose, walls, _, _ = data.scene(index)
     segments = np.array([[(w.x1, w.y1), (w.x2, w.y2)] for w in walls], np.float64)
     return KnownWalls(segments.reshape(-1, 2, 2)), Pose(float(pose[0]), float(pose[1]),
                                                         float(pose[2]), 0.0)
@@ -130,12 +128,8 @@ def fused_summaries(records: Sequence[ImageRecord], free_space: Sequence[Verdict
     for rec, fs_verdict in zip(records, free_space):
         if rec.path_blocked is None:
             continue
-        cam = camera
-        h, w = rec.image_size
-        if (w, h) != (0, 0) and (w, h) != (camera.width, camera.height):
-            cam = camera.with_image_size(w, h)
-        decision = path_blocked_decision(rec.det_boxes, rec.det_scores, cam, path,
-                                         score_threshold)
+        decision = path_blocked_decision(rec.det_boxes, rec.det_scores,
+                                         record_camera(rec, camera), path, score_threshold)
         detector = Verdict(decision.blocked, None)
         truth.append(rec.path_blocked)
         det.append(detector.blocked)
