@@ -73,7 +73,10 @@ def test_a_mission_submitted_while_another_runs_is_queued_behind_it(daemon, tmp_
     first = client.submit(LONG)
     assert first["ahead"] == 0 and first["queue_held"] is False
     first_id = first["mission"]["id"]
-    wait_for(lambda: phase(daemon) == "delivering", what="the first mission to drive")
+    # under way: on a leg ("following"; "delivering" is only the moment between legs), or
+    # already waiting out its hour (the simulated robot drives in virtual time)
+    wait_for(lambda: phase(daemon) in ("delivering", "following", "waiting"),
+             what="the first mission to drive")
 
     second = client.submit(SHORT)
     assert second["ahead"] == 1
@@ -86,8 +89,8 @@ def test_a_mission_submitted_while_another_runs_is_queued_behind_it(daemon, tmp_
     assert status["mission"]["id"] == first_id
     assert status["mission"]["progress"]["route"] == ["A", "D", "E", "F"]
     assert status["queue"] == {"queued": 1, "next": second["mission"]["id"]}
-    # (the simulated robot drives on in virtual time meanwhile: it may have passed D)
-    assert status["pose"]["sigma_m"] is not None and status["last_node"] in ("A", "D", "E")
+    # (the simulated robot drives on in virtual time meanwhile: any node of its route)
+    assert status["pose"]["sigma_m"] is not None and status["last_node"] in ("A", "D", "E", "F")
 
     # Cancelling the queued one takes it out of the queue; the running one drives on.
     cancelled = client.cancel(second["mission"]["id"])
